@@ -1,0 +1,44 @@
+"""The ``hebbvision-train`` and ``hebbvision-eval`` programs (also ``./train`` and ``./eval``)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from .config import parse_args, save_config
+
+__all__ = ["eval_main", "train_main"]
+
+
+def _add_out(parser) -> None:
+    parser.add_argument("--out", type=str, default="runs/latest", help="Run directory (created).")
+
+
+def _prepare(argv, prog: str, description: str):
+    cfg, options = parse_args(argv, prog, description, extra=_add_out)
+    out = Path(options["out"])
+    save_config(cfg, out / "config.yaml")
+    return cfg, out
+
+
+def train_main(argv: list[str] | None = None) -> int:
+    """Bootstrap the control tensors (Algorithm 1) in a simulated world; see README."""
+    _cfg, out = _prepare(argv, "hebbvision-train", train_main.__doc__)
+    print(f"hebbvision-train: resolved config written to {out / 'config.yaml'}.")
+    print(
+        "Not built yet: eyes, worlds and rendering (issue 3), control laws (issue 4) and Hebbian "
+        "bootstrapping (issue 5). Nothing was trained.",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def eval_main(argv: list[str] | None = None) -> int:
+    """Evaluate controllers: convergence runs and Monte Carlo region of attraction; see README."""
+    _cfg, out = _prepare(argv, "hebbvision-eval", eval_main.__doc__)
+    print(f"hebbvision-eval: resolved config written to {out / 'config.yaml'}.")
+    print(
+        "Not built yet: evaluation needs the simulator and controllers (issues 3-7). Nothing was evaluated.",
+        file=sys.stderr,
+    )
+    return 0

@@ -1,0 +1,43 @@
+"""The real programs, run through subprocess as a user would, at tiny sizes."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(args, **kw):
+    return subprocess.run(
+        [sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300, **kw
+    )
+
+
+def test_train_saves_resolved_config(tmp_path):
+    out = tmp_path / "run"
+    proc = run(["train.py", "--config", "configs/smoke.yaml", "--dynamics.dt", "0.03", "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    saved = yaml.safe_load((out / "config.yaml").read_text())
+    assert saved["dynamics"]["dt"] == 0.03
+
+
+def test_eval_saves_resolved_config(tmp_path):
+    proc = run(["eval.py", "--config", "configs/smoke.yaml", "--out", str(tmp_path / "ev")])
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "ev" / "config.yaml").exists()
+
+
+def test_bad_value_fails_before_any_work(tmp_path):
+    out = tmp_path / "never"
+    proc = run(["train.py", "--config", "configs/smoke.yaml", "--dynamics.mass", "-1", "--out", str(out)])
+    assert proc.returncode == 2
+    assert "dynamics.mass = -1.0 is not allowed" in proc.stderr
+    assert not out.exists()
+
+
+def test_help_lists_documented_fields():
+    proc = run(["train.py", "--help"])
+    assert proc.returncode == 0
+    assert "--dynamics.mass" in proc.stdout and "Body mass m, kg" in proc.stdout
