@@ -22,7 +22,12 @@ __all__ = [
     "Config",
     "ConfigError",
     "DynamicsConfig",
+    "EyeConfig",
+    "OpticsConfig",
+    "RenderConfig",
     "RunConfig",
+    "SimConfig",
+    "WorldConfig",
     "build_parser",
     "config_from_dict",
     "config_to_dict",
@@ -107,6 +112,115 @@ class DynamicsConfig:
         return BodyParams(inertia, self.mass, self.damping_rot, self.damping_trans)
 
 
+@dataclass
+class EyeConfig:
+    """Which eye: a registered eye map and its options (see ``hebbvision.eye.available_eyes``)."""
+
+    name: str = "buchner71"
+    """buchner71 (Drosophila, 1,398 ommatidia), icosphere, fibonacci, pinhole, csv, compoundray."""
+    subdivisions: int = 3
+    """icosphere: subdivision level (3 -> 642 directions)."""
+    n: int = 1398
+    """fibonacci: number of directions."""
+    width: int = 64
+    """pinhole: image width, pixels."""
+    height: int = 48
+    """pinhole: image height, pixels."""
+    fov_deg: float = 90.0
+    """pinhole: horizontal field of view, degrees."""
+    path: str | None = None
+    """csv / compoundray: the file of directions."""
+    permute_seed: int | None = None
+    """If set, the ommatidia in a seeded random order: the uncalibrated eye of the paper's claim."""
+
+    def __post_init__(self):
+        require("subdivisions", self.subdivisions, 0 <= self.subdivisions <= 6, "an integer in [0, 6]")
+        require("n", self.n, self.n >= 12, "at least 12 directions")
+        require("fov_deg", self.fov_deg, 0 < self.fov_deg < 180, "a field of view in (0, 180) degrees")
+        require("path", self.path, self.name not in ("csv", "compoundray") or self.path is not None,
+                f"a file path: eye '{self.name}' is read from a file")
+
+
+@dataclass
+class OpticsConfig:
+    """Acceptance blur, photoreceptor filter, quantization and noise (fsee's model)."""
+
+    subrays: int = 7
+    """K sub-rays per ommatidium sampling its Gaussian acceptance (1: the axis alone, no blur)."""
+    subray_seed: int = 0
+    """Seed of the fixed sub-ray quadrature."""
+    mipmap: bool = True
+    """Prefilter textures at each sub-ray's footprint (FWHM/sqrt(K)), as a rasterizer's mipmaps do."""
+    filter: Literal["none", "lognormal", "lowpass"] = "lognormal"
+    """Photoreceptor temporal filter: fsee's log-normal impulse response, a first-order low-pass, or none."""
+    peak_time: float = 0.020
+    """lognormal: peak time of the impulse response, s."""
+    sigma: float = 0.355
+    """lognormal: width parameter of the impulse response."""
+    lowpass_tau: float = 0.010
+    """lowpass: time constant, s."""
+    quantize: bool = True
+    """Report 8-bit luminance (256 levels in [0, 1]), as the paper's simulation does."""
+    shot_noise_photons: float = 0.0
+    """Photons per unit luminance per step for shot noise; 0 turns noise off."""
+
+    def __post_init__(self):
+        require("subrays", self.subrays, self.subrays >= 1, "an integer >= 1")
+        require("peak_time", self.peak_time, self.peak_time > 0, "a time > 0 s")
+        require("sigma", self.sigma, self.sigma > 0, "a width > 0")
+        require("lowpass_tau", self.lowpass_tau, self.lowpass_tau > 0, "a time constant > 0 s")
+        require("shot_noise_photons", self.shot_noise_photons, self.shot_noise_photons >= 0,
+                "photons per unit luminance >= 0 (0 = off)")
+
+
+@dataclass
+class WorldConfig:
+    """The 3D world: a procedural one or any mesh file trimesh loads."""
+
+    name: str = "forest"
+    """forest, house, random (a seeded random layout) or mesh (the file in world.path)."""
+    seed: int = 0
+    """Seed of the procedural world."""
+    path: str | None = None
+    """mesh: the file to load (OBJ, PLY, GLB/glTF, STL, ...)."""
+    sky_luminance: float = 0.9
+    """mesh: luminance of rays that hit nothing (procedural worlds choose their own)."""
+    default_luminance: float | None = None
+    """mesh: shade a mesh without colours or texture uniformly at this luminance (else it is an error)."""
+
+    def __post_init__(self):
+        require("path", self.path, self.name != "mesh" or self.path is not None,
+                "a mesh file path when world.name is mesh")
+        require("sky_luminance", self.sky_luminance, 0 <= self.sky_luminance <= 1, "a luminance in [0, 1]")
+
+
+@dataclass
+class RenderConfig:
+    """The ray-cast backend."""
+
+    backend: str = "embree-mp"
+    """embree (one core), embree-mp (all cores, worker processes), warp (CUDA or CPU)."""
+    workers: int | None = None
+    """embree-mp: worker processes besides the main one (default: cores - 1)."""
+
+    def __post_init__(self):
+        require("workers", self.workers, self.workers is None or self.workers >= 0, "an integer >= 0")
+
+
+@dataclass
+class SimConfig:
+    """The batched simulator."""
+
+    batch_size: int = 256
+    """Number of bodies simulated together."""
+    clearance: float = 0.3
+    """Random poses keep at least this distance from every surface, m."""
+
+    def __post_init__(self):
+        require("batch_size", self.batch_size, self.batch_size >= 1, "an integer >= 1")
+        require("clearance", self.clearance, self.clearance >= 0, "a distance >= 0 m")
+
+
 def _spd(values: list[float]) -> bool:
     import numpy as np
 
@@ -122,6 +236,16 @@ class Config:
     """Seed, device, dtype."""
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
     """The rigid body and its integration."""
+    eye: EyeConfig = field(default_factory=EyeConfig)
+    """The eye map."""
+    optics: OpticsConfig = field(default_factory=OpticsConfig)
+    """Acceptance, temporal filter, quantization, noise."""
+    world: WorldConfig = field(default_factory=WorldConfig)
+    """The 3D world."""
+    render: RenderConfig = field(default_factory=RenderConfig)
+    """The ray-cast backend."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    """The batched simulator."""
 
 
 def build_parser(prog: str = "hebbvision", description: str = ""):

@@ -1,0 +1,77 @@
+"""Full-renderer throughput vs the raw Embree engine on the same rays; prints one JSON line.
+
+Forest world, the 1,398-ommatidia eye, B = 256 random free poses, K = 1 and K = 7 sub-rays.
+- raw_embreex: one `scene.run` per call on pre-made float32 numpy rays (one core, no shading).
+- renderer_embree: EyeRenderer.render with the one-core `embree` backend (rays from poses, cast,
+  mipmapped shading, acceptance reduction, nearness), counted as the rays it casts.
+- renderer_embree_mp: the same with `embree-mp` (worker processes, all cores).
+Targets (issue 3): renderer_embree / raw >= 0.85; renderer_embree_mp / raw >= 1.6 on 2 cores.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import numpy as np
+import torch
+from embreex import rtcore_scene
+
+from hebbvision import load_config
+from hebbvision.render.embree_backend import build_scene
+from hebbvision.render.renderer import EyeRenderer
+from hebbvision.simulator import Simulator
+
+REPEATS = 5
+
+
+def best_seconds(fn, repeats: int = REPEATS) -> float:
+    fn()  # warm up (worker start, caches)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def case(world, eye, rot, pos, k: int) -> dict:
+    rates = {}
+    for backend in ("embree", "embree-mp"):
+        with EyeRenderer(world, eye, subrays=k, backend=backend) as rend:
+            n_rays = rot.shape[0] * eye.n * (k if k == 1 else k + 1)  # K > 1 adds the axis rays for mu
+            rates[backend] = n_rays / best_seconds(lambda rend=rend: rend.render(rot, pos))
+            if backend == "embree":
+                dirs = torch.einsum("bij,nkj->bnki", rot, rend.subray_directions).reshape(-1, 3)
+    origins = pos[:, None, None, :].expand(-1, eye.n, k, 3).reshape(-1, 3)
+    o = np.ascontiguousarray(origins.numpy(), dtype=np.float32)
+    d = np.ascontiguousarray(dirs.numpy(), dtype=np.float32)
+    scene = build_scene(world.vertices, world.faces)
+    assert isinstance(scene, rtcore_scene.EmbreeScene)
+    raw = len(o) / best_seconds(lambda: scene.run(o, d, output=1))
+    return {
+        f"K{k}_raw_embreex_rays_per_s": round(raw),
+        f"K{k}_renderer_embree_rays_per_s": round(rates["embree"]),
+        f"K{k}_renderer_embree_mp_rays_per_s": round(rates["embree-mp"]),
+        f"K{k}_ratio_renderer_embree_over_raw": round(rates["embree"] / raw, 3),
+        f"K{k}_ratio_renderer_embree_mp_over_raw": round(rates["embree-mp"] / raw, 3),
+    }
+
+
+def main() -> None:
+    cfg = load_config("configs/forest.yaml", ["--render.backend", "embree", "--optics.subrays", "1"])
+    with Simulator(cfg) as sim:
+        rot, pos = sim.random_free_poses(256, torch.Generator().manual_seed(0))
+        world, eye = sim.world, sim.eye
+    result = {"benchmark": "render", "world": "forest", "faces": world.n_faces, "ommatidia": eye.n,
+              "batch": 256, "cpus": len(os.sched_getaffinity(0)), "torch_threads": torch.get_num_threads()}
+    for k in (1, 7):
+        result.update(case(world, eye, rot, pos, k))
+    result["targets"] = {"renderer_embree_over_raw": 0.85, "renderer_embree_mp_over_raw": 1.6}
+    result["loadavg_1min"] = round(os.getloadavg()[0], 2)
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

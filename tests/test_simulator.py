@@ -1,0 +1,95 @@
+"""The batched simulator: resets clear of surfaces, y_dot as the eye's finite difference, both orders."""
+
+import pytest
+import torch
+
+from hebbvision import NonFiniteStateError, load_config
+from hebbvision.geometry import rotation_distance
+from hebbvision.simulator import Simulator
+
+SMALL = ["--render.backend", "embree", "--optics.subrays", "2", "--sim.batch_size", "4"]
+
+
+@pytest.fixture(scope="module")
+def sim():
+    with Simulator(load_config("configs/smoke.yaml", SMALL)) as s:
+        yield s
+
+
+def test_random_poses_are_clear_of_surfaces(sim):
+    r, p = sim.random_free_poses(32, torch.Generator().manual_seed(0))
+    lo, hi = (torch.as_tensor(b) for b in sim.world.flight_box)
+    assert ((p >= lo) & (p <= hi)).all()
+    dense = torch.nn.functional.normalize(
+        torch.randn(2000, 3, generator=torch.Generator().manual_seed(1)), dim=-1
+    )
+    t = sim.renderer.cast(r, p, dense).t
+    assert t.min() > 0.8 * sim.cfg.sim.clearance  # 256 probes vs 2000 rays: allow a little slack
+
+
+def test_reset_then_step_reports_finite_difference(sim):
+    r, p = sim.random_free_poses(4, torch.Generator().manual_seed(2))
+    obs0 = sim.reset(r, p)
+    assert obs0.y.shape == (4, sim.eye.n) and (obs0.y_dot == 0).all()
+    levels = obs0.y * 255
+    assert torch.allclose(levels, levels.round(), atol=1e-4)  # 8-bit luminance
+    tau = 2e-13 * torch.randn(4, 3, generator=torch.Generator().manual_seed(3))
+    obs1 = sim.step(tau, torch.zeros(4, 3))
+    torch.testing.assert_close(obs1.y_dot, (obs1.y - obs0.y) / sim.dt)
+    assert (obs1.state.omega.norm(dim=-1) > 0).all()
+    assert (obs1.mu >= 0).all() and (obs1.mu > 0).any()
+
+
+def test_goal_image_is_the_rest_image_at_the_goal(sim):
+    goal = sim.goal()
+    obs = sim.reset(goal.rotation[None], goal.position[None])
+    torch.testing.assert_close(obs.y[0], goal.y)
+    for _ in range(3):  # at rest nothing changes: the filtered, quantized image stays the goal image
+        obs = sim.step(torch.zeros(1, 3), torch.zeros(1, 3))
+    torch.testing.assert_close(obs.y[0], goal.y)
+    assert obs.y_dot.abs().max() == 0
+
+
+def test_first_order_moves_as_commanded():
+    cfg = load_config("configs/smoke.yaml", [*SMALL, "--dynamics.order", "first"])
+    with Simulator(cfg) as sim:
+        goal = sim.goal()
+        sim.reset(goal.rotation[None], goal.position[None])
+        omega = torch.tensor([[0.0, 0.0, 1.0]])
+        for _ in range(10):
+            obs = sim.step(omega, torch.zeros(1, 3))
+        angle = rotation_distance(goal.rotation[None], obs.state.rotation)
+        torch.testing.assert_close(angle, torch.tensor([10 * cfg.dynamics.dt]), rtol=1e-5, atol=1e-6)
+
+
+def test_nan_command_names_the_body(sim):
+    r, p = sim.random_free_poses(3, torch.Generator().manual_seed(4))
+    sim.reset(r, p)
+    tau = torch.zeros(3, 3)
+    tau[1, 2] = float("nan")
+    with pytest.raises(NonFiniteStateError, match=r"indices \[1\]"):
+        sim.step(tau, torch.zeros(3, 3))
+
+
+def test_permuted_eye_and_mesh_world_from_config(tmp_path):
+    from hebbvision.scenes import get_world
+
+    path = tmp_path / "house.ply"
+    get_world("house").to_trimesh().export(path)
+    cfg = load_config(
+        "configs/smoke.yaml",
+        [*SMALL, "--eye.permute_seed", "7", "--world.name", "mesh", "--world.path", str(path)],
+    )
+    with Simulator(cfg) as sim:
+        assert sim.eye.permutation is not None and sim.world.n_faces == get_world("house").n_faces
+        assert sim.goal().y.shape == (1398,)
+
+
+def test_a_mesh_that_does_not_load_is_a_clear_error(tmp_path):
+    from hebbvision.scenes import WorldLoadError
+
+    bad = tmp_path / "broken.obj"
+    bad.write_text("this is not a mesh\n")
+    cfg = load_config("configs/smoke.yaml", [*SMALL, "--world.name", "mesh", "--world.path", str(bad)])
+    with pytest.raises(WorldLoadError, match=r"broken\.obj"):
+        Simulator(cfg)
