@@ -9,5 +9,5 @@ dynamics:
   dt: 0.01
   mass: 1.0e-6
   inertia: [4.0e-13, 4.0e-13, 4.0e-13]
-  damping_rot: 8.0e-13
-  damping_trans: 2.0e-6
+  damping_rot: 4.0e-13
+  damping_trans: 1.0e-6

@@ -1,5 +1,5 @@
-# A tiny run of the same programs, seconds long: for tests and CI.
+# A tiny run of the same programs, seconds long: for tests and CI. Same physics as forest.yaml.
 run:
   seed: 0
-dynamics:
-  dt: 0.02
+sim:
+  batch_size: 8

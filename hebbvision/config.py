@@ -21,6 +21,7 @@ import yaml
 __all__ = [
     "Config",
     "ConfigError",
+    "ControlConfig",
     "DynamicsConfig",
     "EyeConfig",
     "OpticsConfig",
@@ -78,10 +79,10 @@ class DynamicsConfig:
     """Body mass m, kg (Drosophila: about 1 mg)."""
     inertia: list[float] = field(default_factory=lambda: [4.0e-13, 4.0e-13, 4.0e-13])
     """Inertia I in the body frame, kg m^2: 3 values (diagonal) or 9 (row-major, symmetric)."""
-    damping_rot: float = 8.0e-13
-    """Natural rotational damping eps_w, N m s (default: time constant I/eps_w = 0.5 s)."""
-    damping_trans: float = 2.0e-6
-    """Natural translational damping eps_v, N s/m (default: time constant m/eps_v = 0.5 s)."""
+    damping_rot: float = 4.0e-13
+    """Natural rotational damping eps_w, N m s (default: time constant I/eps_w = 1 s)."""
+    damping_trans: float = 1.0e-6
+    """Natural translational damping eps_v, N s/m (default: time constant m/eps_v = 1 s)."""
     check_finite: bool = True
     """Raise a clear error naming the bodies whose state or input became NaN/inf."""
 
@@ -221,6 +222,28 @@ class SimConfig:
         require("clearance", self.clearance, self.clearance >= 0, "a distance >= 0 m")
 
 
+@dataclass
+class ControlConfig:
+    """The control law and its gains (e = k_p (g - y) - k_d y_dot; see hebbvision.control.laws)."""
+
+    law: str = "pd"
+    """none, damping-rot, damping-trans, damping, flow-exact, flow, pd, photometric (known geometry)."""
+    k_p: float = 1.0
+    """Proportional gain (the photometric servo's lambda)."""
+    k_d: float = 0.5
+    """Derivative gain, s."""
+    alpha: float = 0.2
+    """alpha of Condition 3 / Props. 4, 6, 7, 1/m: stands in for the unknown nearness."""
+    lm_damping: float = 0.01
+    """photometric: Levenberg-Marquardt damping of the Gauss-Newton step."""
+
+    def __post_init__(self):
+        require("k_p", self.k_p, self.k_p >= 0, "a gain >= 0")
+        require("k_d", self.k_d, self.k_d >= 0, "a gain >= 0 s")
+        require("alpha", self.alpha, self.alpha > 0, "alpha > 0 1/m")
+        require("lm_damping", self.lm_damping, self.lm_damping >= 0, "a damping >= 0")
+
+
 def _spd(values: list[float]) -> bool:
     import numpy as np
 
@@ -246,6 +269,8 @@ class Config:
     """The ray-cast backend."""
     sim: SimConfig = field(default_factory=SimConfig)
     """The batched simulator."""
+    control: ControlConfig = field(default_factory=ControlConfig)
+    """The control law and gains."""
 
 
 def build_parser(prog: str = "hebbvision", description: str = ""):

@@ -73,6 +73,7 @@ class EmbreeRayCaster(RayCasterBase):
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, robust: bool = False,
                  chunk_rays: int = 32768):
         self.chunk_rays = chunk_rays
+        self._scratch = None  # ray arrays for render_views, made on its first call
         self.scene = build_scene(vertices, faces, robust=robust)
         """The committed `embreex.rtcore_scene.EmbreeScene`, for callers that cast numpy rays directly."""
 
@@ -87,24 +88,14 @@ class EmbreeRayCaster(RayCasterBase):
             cast_into(self.scene, o[s], d[s], t[s], face[s], bary[s])
         return hits_from_numpy(t, face, bary, origins.device)
 
-    def cast_shaded(self, origins: torch.Tensor, directions: torch.Tensor, footprint: torch.Tensor | None,
-                    tables) -> tuple[Hits, torch.Tensor]:
-        """(R, 3) rays, optional (R,) footprints (rad) and ShadingTables -> (Hits (R,), (R,) luminance),
-        each chunk shaded by the fused kernel right after it is cast (while it is still in cache)."""
-        from .shade_kernel import shade_hits
+    def render_views(self, eye, poses: np.ndarray, nearness: bool = True):
+        """(B, 12) float32 poses (``views.pose_rows``) -> ``views.ViewArrays`` (B, n) of ``eye``
+        (``views.EyeRays``): rays, cast, shading and K-reduction chunk by chunk, all in this process."""
+        from .views import Scratch, render_views
 
-        o = origins.reshape(-1, 3).detach().to(torch.float32).cpu().contiguous().numpy()
-        d = directions.reshape(-1, 3).detach().to(torch.float32).cpu().contiguous().numpy()
-        fp = None if footprint is None else footprint.reshape(-1).detach().to(torch.float32).cpu().numpy()
-        n = len(o)
-        t, face, bary = np.empty(n, np.float32), np.empty(n, np.int64), np.empty((n, 2), np.float32)
-        lum = np.empty(n, np.float32)
-        for lo in range(0, n, self.chunk_rays):
-            s = slice(lo, lo + self.chunk_rays)
-            cast_into(self.scene, o[s], d[s], t[s], face[s], bary[s])
-            shade_hits(tables, face[s], bary[s], t[s], None if fp is None else d[s],
-                       None if fp is None else fp[s], out=lum[s])
-        return hits_from_numpy(t, face, bary, origins.device), torch.from_numpy(lum).to(origins.device)
+        if self._scratch is None:
+            self._scratch = Scratch()
+        return render_views(self.scene, eye, poses, nearness, self._scratch)
 
 
 @register_raycaster("embree", requires="embreex")

@@ -7,6 +7,11 @@ counter until none are left — dynamic scheduling, because rays that miss are f
 hit — and writes finished hits straight into the same block. Results are bit-identical to `embree`:
 the same `cast_into` on the same scene data, ray by ray.
 
+`render_views` does the same for whole eye views (see `views.py`): per call the parent writes only the
+poses (B, 12) into a shared block; every process pulls chunks of bodies, makes their rays, casts,
+shades and reduces them, and writes finished rows of y, distance and mu into the same block. The eye's
+rays and the shading tables go to each worker once per renderer (`EyeRays`, pickled).
+
 Workers start on the first large cast and stop on `close()`, on context-manager exit, when the caster is
 garbage-collected, and at interpreter exit (`weakref.finalize`); a worker that dies or hangs raises a
 `RuntimeError`/`TimeoutError` naming it instead of blocking, and the pool restarts on the next cast.
@@ -26,16 +31,15 @@ from multiprocessing import connection, shared_memory
 import numpy as np
 import torch
 
-from .embree_backend import EmbreeRayCaster, build_scene, cast_into, hits_from_numpy
+from .embree_backend import EmbreeRayCaster, build_scene, cast_into
 from .raycast import Hits, RayCaster, RayCasterBase, register_raycaster
-from .shade_kernel import shade_hits
+from .views import EyeRays, Scratch, ViewArrays, render_bodies
 
 __all__ = ["ParallelEmbreeRayCaster"]
 
 # ray buffer layout per ray, int64 first so every field stays aligned whatever the capacity
 _RAY_FIELDS = (("face", np.int64, ()), ("origins", np.float32, (3,)), ("directions", np.float32, (3,)),
-               ("t", np.float32, ()), ("bary", np.float32, (2,)), ("footprint", np.float32, ()),
-               ("lum", np.float32, ()))
+               ("t", np.float32, ()), ("bary", np.float32, (2,)))
 _RAY_BYTES = sum(np.dtype(dt).itemsize * math.prod(tail) for _, dt, tail in _RAY_FIELDS)
 
 
@@ -46,6 +50,18 @@ def _ray_views(buf: memoryview, capacity: int) -> dict[str, np.ndarray]:
         views[name] = np.ndarray((capacity, *tail), dtype, buffer=buf, offset=offset)
         offset += views[name].nbytes
     return views
+
+
+def _view_arrays(buf: memoryview, bodies: int, n: int) -> tuple[np.ndarray, ViewArrays]:
+    """(B, 12) float32 poses and the ViewArrays (B, n) of one shared view block."""
+    poses = np.ndarray((bodies, 12), np.float32, buffer=buf)
+    views = [np.ndarray((bodies, n), np.float32, buffer=buf, offset=poses.nbytes + 4 * bodies * n * i)
+             for i in range(3)]
+    return poses, ViewArrays(*views)
+
+
+def _view_bytes(bodies: int, n: int) -> int:
+    return 4 * bodies * (12 + 3 * n)
 
 
 def _mesh_views(buf: memoryview, n_vertices: int, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
@@ -61,31 +77,66 @@ def _fill_mesh(buf: memoryview, vertices: np.ndarray, faces: np.ndarray) -> None
     v[:], f[:] = vertices, faces
 
 
-def _run_chunks(scene, views: dict[str, np.ndarray], n_rays: int, chunk: int, counter,
-                tables=None, mipmap: bool = False) -> int:
-    """Cast chunks [k·chunk, (k+1)·chunk) of the shared block until the counter passes the end; with
-    shading ``tables``, shade each chunk right after casting it (luminance into ``lum``)."""
+def _next_chunk(counter) -> int:
+    with counter.get_lock():
+        k = counter.value
+        counter.value = k + 1
+    return k
+
+
+def _run_chunks(scene, views: dict[str, np.ndarray], n_rays: int, chunk: int, counter) -> int:
+    """Cast chunks [k·chunk, (k+1)·chunk) of the shared block until the counter passes the end."""
     done = 0
     while True:
-        with counter.get_lock():
-            k = counter.value
-            counter.value = k + 1
+        k = _next_chunk(counter)
         lo, hi = k * chunk, min((k + 1) * chunk, n_rays)
         if lo >= n_rays:
             return done
         cast_into(scene, views["origins"][lo:hi], views["directions"][lo:hi],
                   views["t"][lo:hi], views["face"][lo:hi], views["bary"][lo:hi])
-        if tables is not None:
-            shade_hits(tables, views["face"][lo:hi], views["bary"][lo:hi], views["t"][lo:hi],
-                       views["directions"][lo:hi] if mipmap else None,
-                       views["footprint"][lo:hi] if mipmap else None, out=views["lum"][lo:hi])
         done += hi - lo
 
 
+def _render_chunks(scene, eye: EyeRays, poses: np.ndarray, out: ViewArrays, chunk: int, counter,
+                   nearness: bool, scratch: Scratch) -> int:
+    """Render chunks of ``chunk`` bodies of the shared view block until the counter passes the end."""
+    done, bodies = 0, len(poses)
+    while True:
+        k = _next_chunk(counter)
+        lo, hi = k * chunk, min((k + 1) * chunk, bodies)
+        if lo >= bodies:
+            return done
+        render_bodies(scene, eye, poses, lo, hi, out, nearness, scratch)
+        done += hi - lo
+
+
+def _attach(blocks: dict, role: str, name: str) -> memoryview:
+    """The worker's mapping of the parent's current block for ``role`` (re-attached when it grew)."""
+    block = blocks.get(role)
+    if block is None or block.name != name:
+        if block is not None:
+            block.close()
+        block = blocks[role] = shared_memory.SharedMemory(name=name)
+    return block.buf
+
+
+def _serve(scene, msg, blocks: dict, eye: EyeRays | None, counter, scratch: Scratch) -> int:
+    """One ("cast", block, capacity, n, chunk) or ("render", block, bodies, chunk, nearness) message;
+    the views die with this frame, so a grown block can be closed on the next message."""
+    kind, name, *args = msg
+    buf = _attach(blocks, kind, name)
+    if kind == "cast":
+        capacity, n_rays, chunk = args
+        return _run_chunks(scene, _ray_views(buf, capacity), n_rays, chunk, counter)
+    bodies, chunk, nearness = args
+    poses, out = _view_arrays(buf, bodies, eye.n)
+    return _render_chunks(scene, eye, poses, out, chunk, counter, nearness, scratch)
+
+
 def _worker_main(conn, mesh_name: str, n_vertices: int, n_faces: int, counter, robust: bool) -> None:
-    """Worker process: build the scene once, then serve ("cast", block, capacity, n, chunk) messages."""
+    """Worker process: build the scene once, then serve "eye", "cast" and "render" messages."""
     parent = os.getppid()
-    block = views = tables = None
+    blocks, eye, scratch = {}, None, Scratch()
     try:
         mesh = shared_memory.SharedMemory(name=mesh_name)
         scene = build_scene(*_mesh_views(mesh.buf, n_vertices, n_faces), robust=robust)
@@ -100,27 +151,18 @@ def _worker_main(conn, mesh_name: str, n_vertices: int, n_faces: int, counter, r
             msg = conn.recv()
             if msg is None:
                 return
-            if msg[0] == "tables":  # shading tables for fused cast + shade, sent once per renderer
-                tables = msg[1]
+            if msg[0] == "eye":  # the eye's rays and shading tables, sent once per renderer
+                eye = msg[1]
                 conn.send(("ready", os.getpid()))
                 continue
-            _, name, capacity, n_rays, chunk, shade, mipmap = msg
-            if block is None or block.name != name:
-                views = None
-                if block is not None:
-                    block.close()
-                block = shared_memory.SharedMemory(name=name)
-                views = _ray_views(block.buf, capacity)
-            done = _run_chunks(scene, views, n_rays, chunk, counter, tables if shade else None, mipmap)
-            conn.send(("done", done))
+            conn.send(("done", _serve(scene, msg, blocks, eye, counter, scratch)))
     except (EOFError, BrokenPipeError, KeyboardInterrupt):
         return
     except BaseException:
         with contextlib.suppress(OSError):
             conn.send(("error", traceback.format_exc()))
     finally:
-        views = None
-        if block is not None:
+        for block in blocks.values():
             with contextlib.suppress(BufferError):  # a traceback may still pin a view; we exit anyway
                 block.close()
 
@@ -134,7 +176,8 @@ class _Pool:
         self.timeout = timeout
         self.counter = ctx.Value("q", 0)
         self.procs, self.conns = [], []
-        self.block, self.views, self.capacity = None, None, 0
+        self.blocks: dict[str, shared_memory.SharedMemory] = {}  # "cast" rays, "render" poses + views
+        self.views, self.capacity = None, 0  # the parent's views of the ray block
         mesh = shared_memory.SharedMemory(create=True, size=max(1, vertices.nbytes + faces.nbytes))
         try:
             _fill_mesh(mesh.buf, vertices, faces)
@@ -155,23 +198,41 @@ class _Pool:
             mesh.close()
             mesh.unlink()
 
+    def _block(self, role: str, nbytes: int) -> shared_memory.SharedMemory:
+        """The shared block for `role`, at least `nbytes`, grown by doubling."""
+        block = self.blocks.get(role)
+        if block is None or block.size < nbytes:
+            size = max(nbytes, 2 * block.size if block is not None else 1)
+            self._free_block(role)
+            block = self.blocks[role] = shared_memory.SharedMemory(create=True, size=size)
+        return block
+
     def ray_views(self, n_rays: int) -> dict[str, np.ndarray]:
-        """Views of a shared ray block holding at least `n_rays`, grown by doubling."""
+        """Views of a shared ray block holding at least `n_rays`."""
         if n_rays > self.capacity:
-            self._free_block()
-            self.capacity = max(n_rays, 2 * self.capacity)
-            self.block = shared_memory.SharedMemory(create=True, size=self.capacity * _RAY_BYTES)
-            self.views = _ray_views(self.block.buf, self.capacity)
+            self.views = None
+            block = self._block("cast", n_rays * _RAY_BYTES)
+            self.capacity = block.size // _RAY_BYTES
+            self.views = _ray_views(block.buf, self.capacity)
         return self.views
 
-    def start_cast(self, n_rays: int, chunk: int, shade: bool = False, mipmap: bool = False) -> None:
-        """Reset the chunk counter and wake every worker on the current block."""
-        self.counter.value = 0
-        self._send_all(("cast", self.block.name, self.capacity, n_rays, chunk, shade, mipmap))
+    def view_arrays(self, bodies: int, n: int) -> tuple[np.ndarray, ViewArrays]:
+        """(B, 12) poses and ViewArrays (B, n) in the shared view block; drop them before close()."""
+        return _view_arrays(self._block("render", _view_bytes(bodies, n)).buf, bodies, n)
 
-    def set_tables(self, tables) -> None:
-        """Give every worker the shading tables (pickled once) and wait until all have them."""
-        self._send_all(("tables", tables))
+    def start_cast(self, n_rays: int, chunk: int) -> None:
+        """Reset the chunk counter and wake every worker on the current ray block."""
+        self.counter.value = 0
+        self._send_all(("cast", self.blocks["cast"].name, self.capacity, n_rays, chunk))
+
+    def start_render(self, bodies: int, chunk: int, nearness: bool) -> None:
+        """Reset the chunk counter and wake every worker on the view block's poses."""
+        self.counter.value = 0
+        self._send_all(("render", self.blocks["render"].name, bodies, chunk, nearness))
+
+    def set_eye(self, eye: EyeRays) -> None:
+        """Give every worker the eye's rays and shading tables (pickled once); wait until all have them."""
+        self._send_all(("eye", eye))
         self._wait_all("ready")
 
     def _send_all(self, msg) -> None:
@@ -211,16 +272,18 @@ class _Pool:
         p.join(timeout=1.0)
         return RuntimeError(f"embree-mp: worker {i} (pid {p.pid}) died, exit code {p.exitcode}")
 
-    def finish_cast(self) -> None:
+    def finish(self) -> None:
         """Wait for every worker to run out of chunks."""
         self._wait_all("done")
 
-    def _free_block(self) -> None:
-        self.views = None  # numpy views pin the mapping; drop them before closing it
-        if self.block is not None:
-            self.block.close()
-            self.block.unlink()
-            self.block = None
+    def _free_block(self, role: str) -> None:
+        if role == "cast":
+            self.views, self.capacity = None, 0  # numpy views pin the mapping; drop them before closing it
+        block = self.blocks.pop(role, None)
+        if block is not None:
+            block.unlink()  # first: a view still alive somewhere must not leak the segment
+            with contextlib.suppress(BufferError):
+                block.close()
 
     def close(self) -> None:
         """Stop the workers (politely, then by force), reap them, free shared memory. Idempotent."""
@@ -235,7 +298,8 @@ class _Pool:
         for conn in self.conns:
             conn.close()
         self.procs, self.conns = [], []
-        self._free_block()
+        for role in list(self.blocks):
+            self._free_block(role)
 
 
 class ParallelEmbreeRayCaster(RayCasterBase):
@@ -256,7 +320,8 @@ class ParallelEmbreeRayCaster(RayCasterBase):
         self._local = EmbreeRayCaster(vertices, faces, robust=robust)  # the parent's own share
         self._pool: _Pool | None = None
         self._finalizer: weakref.finalize | None = None
-        self._tables = None  # the shading tables the workers hold
+        self._eye: EyeRays | None = None  # the eye rays and shading tables the workers hold
+        self._scratch = Scratch()  # the parent's ray arrays for its chunks of bodies
 
     def _ensure_pool(self) -> _Pool:
         if self._pool is None:
@@ -279,46 +344,42 @@ class ParallelEmbreeRayCaster(RayCasterBase):
         try:
             pool.start_cast(n, self.chunk_rays)
             _run_chunks(self._local.scene, views, n, self.chunk_rays, pool.counter)
-            pool.finish_cast()
+            pool.finish()
         except BaseException:
+            views = None  # the views pin the block, which close() frees
             self.close()  # a half-finished cast leaves workers in an unknown state: start afresh next time
             raise
         # copies, because the shared block is overwritten by the next cast
         t, face, bary = (torch.from_numpy(views[k][:n].copy()) for k in ("t", "face", "bary"))
         return Hits(t.to(dev), face.to(dev), bary.to(dev))
 
-    def cast_shaded(self, origins: torch.Tensor, directions: torch.Tensor, footprint: torch.Tensor | None,
-                    tables) -> tuple[Hits, torch.Tensor]:
-        """(R, 3) rays, optional (R,) footprints (rad) and ShadingTables -> (Hits (R,), (R,) luminance):
-        every process shades the chunks it casts, so shading is spread over the cores too."""
-        o = origins.reshape(-1, 3).to(torch.float32).contiguous()
-        d = directions.reshape(-1, 3).to(device=o.device, dtype=torch.float32).contiguous()
-        n, dev = len(o), o.device
-        if self.num_workers == 0 or n < self.min_parallel_rays:
-            return self._local.cast_shaded(o, d, footprint, tables)
+    def render_views(self, eye: EyeRays, poses: np.ndarray, nearness: bool = True) -> ViewArrays:
+        """(B, 12) float32 poses (``views.pose_rows``) -> ViewArrays (B, n) of ``eye``: every process
+        renders whole chunks of bodies (rays, cast, shading, K-reduction), the parent one of them."""
+        bodies = len(poses)
+        if self.num_workers == 0 or bodies * eye.n * eye.subrays < self.min_parallel_rays:
+            return self._local.render_views(eye, poses, nearness)
         pool = self._ensure_pool()
-        if self._tables is not tables:
-            pool.set_tables(tables)
-            self._tables = tables
-        views = pool.ray_views(n)
-        views["origins"][:n] = o.detach().cpu().numpy()
-        views["directions"][:n] = d.detach().cpu().numpy()
-        mipmap = footprint is not None
-        if mipmap:
-            views["footprint"][:n] = footprint.reshape(-1).detach().cpu().numpy()
+        if self._eye is not eye:
+            pool.set_eye(eye)
+            self._eye = eye
+        shared, out = pool.view_arrays(bodies, eye.n)
+        shared[:] = poses
+        chunk = eye.chunk_bodies(bodies, self.num_workers + 1)
         try:
-            pool.start_cast(n, self.chunk_rays, shade=True, mipmap=mipmap)
-            _run_chunks(self._local.scene, views, n, self.chunk_rays, pool.counter, tables, mipmap)
-            pool.finish_cast()
+            pool.start_render(bodies, chunk, nearness)
+            _render_chunks(self._local.scene, eye, shared, out, chunk, pool.counter, nearness, self._scratch)
+            pool.finish()
+            # copies, because the shared block is overwritten by the next render
+            return ViewArrays(out.y.copy(), out.distance.copy(), out.mu.copy())
         except BaseException:
-            self.close()
+            shared = out = None  # the views pin the block, which close() frees
+            self.close()  # a half-finished render leaves workers in an unknown state: start afresh next time
             raise
-        hits = hits_from_numpy(*(views[k][:n].copy() for k in ("t", "face", "bary")), dev)
-        return hits, torch.from_numpy(views["lum"][:n].copy()).to(dev)
 
     def close(self) -> None:
         """Stop the worker processes and free shared memory; the next cast starts them again."""
-        self._tables = None
+        self._eye = None
         if self._finalizer is not None:
             self._finalizer()
         self._pool, self._finalizer = None, None

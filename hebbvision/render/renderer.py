@@ -11,11 +11,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from ..optics import acceptance_subrays
 from .raycast import Hits, make_raycaster
 from .shader import LuminanceShader
+from .views import EyeRays, pose_rows
 
 __all__ = ["EyeRenderer", "View"]
 
@@ -42,8 +44,10 @@ class EyeRenderer:
     share of the acceptance area, see below), so K = 1 still blurs texture at the ommatidium's scale and
     larger K converge to the Gaussian acceptance with far less Monte Carlo noise. ``backend`` names a
     registered ray caster (``embree``, ``embree-mp``, ``warp``, ...); ``backend_options`` go to it.
-    ``shader``: ``fused`` shades inside the CPU ray casters with the numba kernel (all cores),
-    ``torch`` uses the device-agnostic LuminanceShader (the GPU path), ``auto`` picks fused on the CPU.
+    ``shader``: ``fused`` hands the CPU ray casters only the poses and they render whole views (rays,
+    cast, numba shading, K-reduction, nearness; all cores with ``embree-mp``, see ``views.py``);
+    ``torch`` builds rays, shades and reduces with torch (the device-agnostic path, GPU, and the
+    reference the fused one is tested against); ``auto`` picks fused on the CPU.
     Results are ``dtype`` tensors on ``device``; the ray caster may run elsewhere (Embree on the CPU).
     """
 
@@ -54,16 +58,13 @@ class EyeRenderer:
         self.device, self.dtype = torch.device(device), dtype
         self.caster = make_raycaster(backend, world.vertices, world.faces, **backend_options)
         self.shader = LuminanceShader(world, self.device, dtype)
-        fusable = hasattr(self.caster, "cast_shaded") and self.device.type == "cpu"
+        fusable = hasattr(self.caster, "render_views") and self.device.type == "cpu"
         if shader not in ("auto", "torch", "fused"):
             raise ValueError(f"shader = {shader!r}: choose auto, torch or fused")
         if shader == "fused" and not fusable:
-            raise ValueError(f"shader = 'fused' needs a CPU ray caster with cast_shaded (embree, embree-mp); "
-                             f"backend {backend!r} on {self.device} has none: use shader='torch'")
-        # fused: the CPU casters shade each chunk with the numba kernel as they cast it (all cores);
-        # torch: the device-agnostic LuminanceShader after the cast (the GPU path)
+            raise ValueError(f"shader = 'fused' needs a CPU ray caster with render_views (embree, "
+                             f"embree-mp); backend {backend!r} on {self.device} has none: use shader='torch'")
         self.fused = fusable and shader != "torch"
-        self._tables = self.shader.tables() if self.fused else None
         rays, weights = acceptance_subrays(eye, subrays, seed)
         self.subray_directions = rays.to(self.device, dtype)  # (n, K, 3) body frame
         self.subray_weights = weights.to(self.device, dtype)  # (n, K)
@@ -76,6 +77,16 @@ class EyeRenderer:
         fwhm = eye.acceptance_fwhm.to(self.device, dtype)
         width = torch.maximum(fwhm * (12 / (8 * math.log(2)) / subrays) ** 0.5, 0.5 * fwhm)
         self.footprint = width[:, None] if mipmap else None  # (n, 1) radians
+        self._eye_rays = self._make_eye_rays() if self.fused else None
+
+    def _make_eye_rays(self) -> EyeRays:
+        """The body-frame geometry and shading tables the fused path gives the ray caster once."""
+        def np32(x):
+            return None if x is None else np.ascontiguousarray(x.detach().cpu().numpy(), np.float32)
+
+        fp = None if self.footprint is None else self.footprint[:, 0]
+        return EyeRays(np32(self.subray_directions), np32(self.subray_weights), np32(fp), np32(self.axes),
+                       self.shader.tables())
 
     @property
     def n(self) -> int:
@@ -94,25 +105,15 @@ class EyeRenderer:
         hits = self.caster.cast(origins, world_dirs)
         return hits.reshape(lead), world_dirs.reshape((*lead, 3))
 
-    def _cast_shaded(self, rotation, position) -> tuple[Hits, torch.Tensor]:
-        rotation, position = rotation.to(self.device, self.dtype), position.to(self.device, self.dtype)
-        lead = (rotation.shape[0], self.n, self.subrays)
-        dirs = torch.einsum("bij,nkj->bnki", rotation, self.subray_directions)
-        origins = position[:, None, None, :].expand_as(dirs)
-        footprint = None if self.footprint is None else self.footprint.expand(lead)
-        hits, lum = self.caster.cast_shaded(origins, dirs, footprint, self._tables)
-        return hits.reshape(lead), lum.reshape(lead)
-
     def render(self, rotation: torch.Tensor, position: torch.Tensor, nearness: bool = True) -> View:
         """(B, 3, 3) r_world_body, (B, 3) positions (world, m) -> View (B, n).
 
         ``nearness=False`` skips the extra axis rays when K > 1 and mu is not needed (mu is then NaN).
         """
         if self.fused:
-            hits, lum = self._cast_shaded(rotation, position)
-        else:
-            hits, dirs = self._cast(rotation, position, self.subray_directions)  # (B, n, K)
-            lum = self.shader(hits, dirs, self.footprint)
+            return self._render_fused(rotation, position, nearness)
+        hits, dirs = self._cast(rotation, position, self.subray_directions)  # (B, n, K)
+        lum = self.shader(hits, dirs, self.footprint)
         y = (lum.to(self.dtype) * self.subray_weights).sum(-1)
         if self.subrays == 1:
             distance = hits.t[..., 0]
@@ -121,7 +122,15 @@ class EyeRenderer:
         else:
             distance = torch.full_like(y, float("nan"))
         distance = distance.to(self.device, self.dtype)
-        mu = torch.where(torch.isfinite(distance), 1.0 / distance, torch.zeros_like(distance))
+        mu = distance.reciprocal()  # 1 / inf = 0 for sky, NaN stays NaN
+        return View(y=y, mu=mu, distance=distance)
+
+    def _render_fused(self, rotation: torch.Tensor, position: torch.Tensor, nearness: bool) -> View:
+        # numpy, not torch, on the way in and out: the arrays are small, and torch's OpenMP threads
+        # spin after a parallel op and take the core a worker needs (see parallel.py)
+        poses = pose_rows(rotation.detach().cpu().numpy(), position.detach().cpu().numpy())
+        out = self.caster.render_views(self._eye_rays, poses, nearness)
+        y, mu, distance = (torch.from_numpy(a).to(self.dtype) for a in (out.y, out.mu, out.distance))
         return View(y=y, mu=mu, distance=distance)
 
     def close(self) -> None:

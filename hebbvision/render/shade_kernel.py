@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-__all__ = ["ShadingTables", "shade_hits"]
+__all__ = ["ShadingTables", "shade_hits", "shade_one"]
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,31 @@ def _bilinear(atlas, rects, index, u, v):
     return top * (1.0 - fy) + bottom * fy
 
 
+@numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
+def shade_one(f, u, v, t, dx, dy, dz, footprint, rows, face_texture, atlas, rects, levels, textured, mipmap):
+    """Luminance of one hit: face f >= 0, barycentrics (u, v), distance t, unit world direction
+    (dx, dy, dz), footprint (radians, read only if ``mipmap``). Inlined into every loop that shades."""
+    lum = rows[f, 0] + u * rows[f, 1] + v * rows[f, 2]
+    tex = face_texture[f] if textured else -1
+    if tex >= 0:
+        tu = rows[f, 3] + u * rows[f, 4] + v * rows[f, 5]
+        tv = rows[f, 6] + u * rows[f, 7] + v * rows[f, 8]
+        level = 0.0
+        if mipmap:
+            cos = abs(rows[f, 9] * dx + rows[f, 10] * dy + rows[f, 11] * dz)
+            texels = min(t, 1e6) * footprint / max(cos, 0.1) * rows[f, 12]
+            level = min(math.log2(max(texels, 1.0)), rows[f, 13])
+        low = math.floor(level)
+        frac = level - low
+        base = tex * levels
+        sample = _bilinear(atlas, rects, base + low, tu, tv)
+        if frac > 0.0:
+            high = min(low + 1, int(rows[f, 13]))
+            sample += frac * (_bilinear(atlas, rects, base + high, tu, tv) - sample)
+        lum *= sample
+    return lum
+
+
 @numba.njit(cache=True, nogil=True, fastmath=True)
 def _shade(face, bary, t, directions, footprint, rows, face_texture, atlas, rects, levels, sky,
            textured, mipmap, out):
@@ -61,27 +86,10 @@ def _shade(face, bary, t, directions, footprint, rows, face_texture, atlas, rect
         if f < 0:
             out[i] = sky
             continue
-        u, v = bary[i, 0], bary[i, 1]
-        lum = rows[f, 0] + u * rows[f, 1] + v * rows[f, 2]
-        tex = face_texture[f] if textured else -1
-        if tex >= 0:
-            tu = rows[f, 3] + u * rows[f, 4] + v * rows[f, 5]
-            tv = rows[f, 6] + u * rows[f, 7] + v * rows[f, 8]
-            level = 0.0
-            if mipmap:
-                cos = abs(rows[f, 9] * directions[i, 0] + rows[f, 10] * directions[i, 1]
-                          + rows[f, 11] * directions[i, 2])
-                texels = min(t[i], 1e6) * footprint[i] / max(cos, 0.1) * rows[f, 12]
-                level = min(math.log2(max(texels, 1.0)), rows[f, 13])
-            low = math.floor(level)
-            frac = level - low
-            base = tex * levels
-            sample = _bilinear(atlas, rects, base + low, tu, tv)
-            if frac > 0.0:
-                high = min(low + 1, int(rows[f, 13]))
-                sample += frac * (_bilinear(atlas, rects, base + high, tu, tv) - sample)
-            lum *= sample
-        out[i] = lum
+        j = i if mipmap else 0
+        out[i] = shade_one(f, bary[i, 0], bary[i, 1], t[i], directions[j, 0], directions[j, 1],
+                           directions[j, 2], footprint[j], rows, face_texture, atlas, rects, levels,
+                           textured, mipmap)
 
 
 def shade_hits(tables: ShadingTables, face: np.ndarray, bary: np.ndarray, t: np.ndarray,

@@ -1,0 +1,39 @@
+"""Control laws as one tensor controller, the photometric baseline, and observability (contrast)."""
+
+from .contrast import alpha_range, contrast_matrix, contrast_report, hessian_check, modified_contrast
+from .controller import Gains, TensorController
+from .laws import (
+    ORDER,
+    NoControl,
+    available_laws,
+    law_from_config,
+    make_law,
+    register_law,
+    rotation_tensor,
+    translation_tensor,
+)
+from .photometric import PhotometricServo, interaction_matrix
+from .tensors import ControlTensor, DenseTensor, GeometricTensor
+
+__all__ = [
+    "ORDER",
+    "ControlTensor",
+    "DenseTensor",
+    "Gains",
+    "GeometricTensor",
+    "NoControl",
+    "PhotometricServo",
+    "TensorController",
+    "alpha_range",
+    "available_laws",
+    "contrast_matrix",
+    "contrast_report",
+    "hessian_check",
+    "interaction_matrix",
+    "law_from_config",
+    "make_law",
+    "modified_contrast",
+    "register_law",
+    "rotation_tensor",
+    "translation_tensor",
+]

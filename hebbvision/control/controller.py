@@ -1,0 +1,87 @@
+"""The tensor controller (eq. 10): one ``nn.Module`` for every law of the paper.
+
+With ``e = k_p (g - y) - k_d y_dot``:
+
+    a^k = scale_a * sum_{u,v} A^{uk}_v e^v y_u          b^k = scale_b * sum_{u,v} B^{uk}_v e^v y_u
+
+Second order (``order="second"``): ``a = tau`` (N m) and ``b = f`` (N), body frame, with
+``scale_a = ||I||`` and ``scale_b = alpha m`` (Prop. 7). First order: ``a = omega`` (rad/s) and
+``b = v`` (m/s) with ``scale_a = 1`` and ``scale_b = alpha`` (Props. 5-6). ``k_p = 0`` gives the damping
+laws (Props. 2-4). A law differs only in where A and B come from: known geometry (``GeometricTensor``,
+sparse), Hebbian bootstrapping or backprop (``DenseTensor``). ``nearness_weighted`` multiplies e by the
+true nearness mu in the B contraction: the exact gradient flow of Prop. 5, an oracle that reads mu.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from .tensors import ControlTensor
+
+__all__ = ["Gains", "TensorController"]
+
+
+@dataclass(frozen=True)
+class Gains:
+    """k_p (proportional, 0 = pure damping), k_d (derivative, s), scales of the two outputs."""
+
+    k_p: float = 1.0
+    k_d: float = 0.5
+    scale_a: float = 1.0
+    scale_b: float = 1.0
+
+
+class TensorController(nn.Module):
+    """(y, y_dot, g[, mu]) (B, n) -> (a, b) (B, 3): torque/force or angular/linear velocity commands."""
+
+    def __init__(
+        self,
+        tensor_a: ControlTensor | None,
+        tensor_b: ControlTensor | None,
+        gains: Gains,
+        order: str = "second",
+        nearness_weighted: bool = False,
+        name: str = "tensor",
+    ):
+        super().__init__()
+        if order not in ("first", "second"):
+            raise ValueError(f"order = {order!r}: first or second")
+        self.A, self.B = tensor_a, tensor_b  # either may be None: that output is zero
+        self.gains, self.order, self.nearness_weighted, self.name = gains, order, nearness_weighted, name
+        self.n = (tensor_a or tensor_b).n
+
+    def error_signal(self, y: torch.Tensor, y_dot: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+        """(B, n) e = k_p (g - y) - k_d y_dot."""
+        e = -self.gains.k_d * y_dot
+        return e + self.gains.k_p * (g - y) if self.gains.k_p else e
+
+    def forward(
+        self, y: torch.Tensor, y_dot: torch.Tensor, g: torch.Tensor, mu: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        if y.shape[-1] != self.n:
+            raise ValueError(
+                f"the controller's tensors are for n = {self.n} ommatidia; got images of "
+                f"{y.shape[-1]}: was it built (or learned) for another eye?"
+            )
+        g = g.expand_as(y)
+        e = self.error_signal(y, y_dot, g)
+        zeros = torch.zeros(y.shape[0], 3, dtype=y.dtype, device=y.device)
+        a = self.gains.scale_a * self.A(y, e) if self.A is not None else zeros
+        if self.B is None:
+            b = zeros
+        else:
+            if self.nearness_weighted and mu is None:
+                raise ValueError(f"controller {self.name!r} is an oracle law: pass the true nearness mu")
+            b = self.gains.scale_b * self.B(y, e, mu if self.nearness_weighted else None)
+        return a, b
+
+    def velocity_estimates(self, y: torch.Tensor, y_dot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, n) -> the bilinear estimators (B, 3) omega_hat = <(Sy) y_dot>, v_hat = <(grad y) y_dot>
+        of this controller's tensors (for the known-geometry tensors; for learned ones, their analog)."""
+        zeros = torch.zeros(y.shape[0], 3, dtype=y.dtype, device=y.device)
+        w = self.A(y, y_dot) if self.A is not None else zeros
+        v = self.B(y, y_dot) if self.B is not None else zeros
+        return w, v

@@ -1,0 +1,98 @@
+"""Control tensors: the n x 3 x n objects of eq. 10, dense or structured, behind one contraction.
+
+    out^k = sum_{u, v} T^{uk}_v e^v y_u          (k = 1..3)
+
+``DenseTensor`` stores T (n, 3, n) as a tensor (learned laws: Hebbian or backprop). ``GeometricTensor``
+is the known-geometry law's tensor ``T^{uk}_v = w_v O^k_{vu}`` for a sparse operator O (S or grad) and
+weights w (solid angles), stored as the operator: the contraction is then
+``sum_v w_v e_v (O y)^k_v`` = ``<(O y) e>``, O(nnz) instead of O(n^2). Both are ``nn.Module``s whose
+tensors are registered buffers (plastic, not trained) unless made parameters for backprop.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+__all__ = ["ControlTensor", "DenseTensor", "GeometricTensor"]
+
+
+class ControlTensor(nn.Module):
+    """Interface: ``forward(y (B, n), e (B, n), weights=None) -> (B, 3)``; ``dense() -> (n, 3, n)``."""
+
+    n: int
+
+    def dense(self) -> torch.Tensor:
+        raise NotImplementedError
+
+
+class DenseTensor(ControlTensor):
+    """T (n, 3, n) held as a buffer (``trainable=False``) or an ``nn.Parameter`` (backprop)."""
+
+    def __init__(self, tensor: torch.Tensor, trainable: bool = False):
+        super().__init__()
+        if tensor.dim() != 3 or tensor.shape[1] != 3 or tensor.shape[0] != tensor.shape[2]:
+            raise ValueError(f"a control tensor is (n, 3, n); got {tuple(tensor.shape)}")
+        self.n = tensor.shape[0]
+        if trainable:
+            self.tensor = nn.Parameter(tensor.clone())
+        else:
+            self.register_buffer("tensor", tensor.clone())
+
+    def forward(self, y: torch.Tensor, e: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, n), (B, n) -> (B, 3): one (B, n) @ (n, 3n) product, then the y-weighted sum over u.
+
+        ``weights`` (B, n), if given, multiply e first (used by the nearness-weighted oracle laws).
+        """
+        if weights is not None:
+            e = e * weights
+        n = self.n
+        z = e @ self.tensor.reshape(n * 3, n).T  # (B, 3n): sum_v T[u, k, v] e_v
+        return torch.einsum("buk,bu->bk", z.reshape(-1, n, 3), y)
+
+    def dense(self) -> torch.Tensor:
+        return self.tensor
+
+
+class GeometricTensor(ControlTensor):
+    """T^{uk}_v = w_v O^k_{vu} from an eye's sparse operator (3, n, n) (S or grad) and weights (n,)."""
+
+    def __init__(self, operator: torch.Tensor, weights: torch.Tensor):
+        super().__init__()
+        from ..eye_operators import flatten_operator
+
+        self.n = operator.shape[1]
+        flat = flatten_operator(operator.coalesce()).to_sparse_coo().coalesce()
+        # the sparse operator as index/value buffers, so .to(device, dtype) and state_dict work
+        self.register_buffer("indices", flat.indices())
+        self.register_buffer("values", flat.values())
+        self.register_buffer("weights", weights.clone())
+
+    def operator(self, like: torch.Tensor) -> torch.Tensor:
+        """(3n, n) sparse CSR in ``like``'s dtype and device, built once per (dtype, device, buffer)."""
+        values = self.values.to(like.dtype)
+        key = (like.dtype, like.device, self.values.data_ptr())
+        cache = self.__dict__.setdefault("_csr_cache", {})
+        if key not in cache:
+            cache.clear()  # buffers moved or changed: older entries are stale
+            coo = torch.sparse_coo_tensor(self.indices, values, (3 * self.n, self.n), check_invariants=False)
+            cache[key] = coo.coalesce().to_sparse_csr()
+        return cache[key]
+
+    def apply(self, y: torch.Tensor) -> torch.Tensor:
+        """(B, n) -> (B, n, 3): the operator applied to each image."""
+        out = self.operator(y) @ y.T.contiguous()  # (3n, B)
+        return out.T.reshape(-1, 3, self.n).transpose(1, 2)
+
+    def forward(self, y: torch.Tensor, e: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+        """(B, n), (B, n) -> (B, 3) = sum_v w_v e_v (O y)_v  (= <(O y) e>)."""
+        w = self.weights.to(e.dtype) * e
+        if weights is not None:
+            w = w * weights
+        return torch.einsum("bn,bnk->bk", w, self.apply(y))
+
+    def dense(self) -> torch.Tensor:
+        """(n, 3, n) T[u, k, v] = w_v O[k, v, u] materialized (for comparison with learned tensors)."""
+        op = torch.sparse_coo_tensor(self.indices, self.values, (3 * self.n, self.n)).to_dense()
+        op = op.reshape(3, self.n, self.n)  # [k, v, u]
+        return (op * self.weights[None, :, None]).permute(2, 0, 1).contiguous()

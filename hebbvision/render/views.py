@@ -1,0 +1,202 @@
+"""Whole views from poses inside the CPU ray casters: poses (B, 12) -> y, distance, mu (B, n).
+
+Why: building B·n·K world rays in the parent, copying them to the workers and copying hits and
+luminance back costs as much as a fifth of the cast itself, and it is serial. Here a render call
+hands the ray caster only the poses; whoever renders a chunk of bodies (the one-core `embree`
+caster, or any process of `embree-mp`) makes that chunk's world rays, casts them, shades every
+hit and reduces each ommatidium's K sub-rays with their weights, all in cache-sized pieces with
+numba loops, and writes only the finished views. The eye's body-frame geometry and the shading
+tables (``EyeRays``) are given to each process once per renderer.
+
+The rule is the torch path's (``EyeRenderer`` with ``shader="torch"``), which it is tested against.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numba import types
+from numba.extending import intrinsic
+
+from .shade_kernel import ShadingTables, shade_one
+
+__all__ = ["EyeRays", "ViewArrays", "pose_rows", "render_bodies", "render_views"]
+
+CHUNK_RAYS = 32768  # rays cast per chunk of bodies: Embree's outputs and the shading stay in cache
+
+
+@dataclass(frozen=True)
+class EyeRays:
+    """One eye's rays in its body frame, and the world's shading tables (numpy, float32, C order).
+
+    directions: (n, K, 3) unit sub-ray directions;  weights: (n, K) acceptance weights (rows sum to 1)
+    footprint: (n,) mip prefilter width of each sub-ray, radians, or None (level 0: no mipmapping)
+    axes: (n, 3) ommatidial axes, for the distance when K > 1;  tables: the shading tables
+    """
+
+    directions: np.ndarray
+    weights: np.ndarray
+    footprint: np.ndarray | None
+    axes: np.ndarray
+    tables: ShadingTables
+
+    @property
+    def n(self) -> int:
+        return self.weights.shape[0]
+
+    @property
+    def subrays(self) -> int:
+        return self.weights.shape[1]
+
+    def chunk_bodies(self, bodies: int, processes: int = 1) -> int:
+        """Bodies per chunk: about CHUNK_RAYS rays, and at least 4 chunks per process when B allows
+        (dynamic scheduling balances the hit-heavy and the sky-heavy chunks only if there are some)."""
+        per_cache = max(1, CHUNK_RAYS // (self.n * self.subrays))
+        return max(1, min(per_cache, math.ceil(bodies / (4 * processes))))
+
+
+@dataclass(frozen=True)
+class ViewArrays:
+    """y (B, n) luminance, distance (B, n) along each axis (+inf sky, NaN not rendered) and
+    mu (B, n) = 1 / distance, all float32."""
+
+    y: np.ndarray
+    distance: np.ndarray
+    mu: np.ndarray
+
+    @staticmethod
+    def empty(bodies: int, n: int) -> ViewArrays:
+        return ViewArrays(*(np.empty((bodies, n), np.float32) for _ in range(3)))
+
+
+def pose_rows(rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
+    """(B, 3, 3) r_world_body, (B, 3) world positions -> (B, 12) float32 rows R (row-major), p."""
+    b = len(rotation)
+    rows = np.empty((b, 12), np.float32)
+    rows[:, :9] = rotation.reshape(b, 9)
+    rows[:, 9:] = position
+    return rows
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """float32 a·b + c with one rounding (LLVM's fma)."""
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+
+    return types.float32(types.float32, types.float32, types.float32), codegen
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _dot3(r0, r1, r2, x, y, z):
+    # torch's CPU einsum (MKL sgemm) rounds R·d as fma(r2, z, fma(r1, y, r0·x)); the same rounding here
+    # gives bit-identical rays, so the fused path and the torch path see the same texels at level 0
+    return _fma(r2, z, _fma(r1, y, r0 * x))
+
+
+@numba.njit(cache=True, nogil=True)
+def _world_rays(poses, b0, b1, body_dirs, origins, dirs):
+    """Rays of bodies [b0, b1) along the (m, 3) body-frame directions -> origins, dirs ((b1-b0)·m, 3)."""
+    m = body_dirs.shape[0]
+    r = 0
+    for b in range(b0, b1):
+        p = poses[b]
+        for j in range(m):
+            x, y, z = body_dirs[j, 0], body_dirs[j, 1], body_dirs[j, 2]
+            dirs[r, 0] = _dot3(p[0], p[1], p[2], x, y, z)
+            dirs[r, 1] = _dot3(p[3], p[4], p[5], x, y, z)
+            dirs[r, 2] = _dot3(p[6], p[7], p[8], x, y, z)
+            origins[r, 0], origins[r, 1], origins[r, 2] = p[9], p[10], p[11]
+            r += 1
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def _shade_reduce(prim, tfar, u, v, dirs, footprint, weights, rows, face_texture, atlas, rects, levels,
+                  sky, textured, mipmap, b0, y):
+    """Shade Embree's hits of whole bodies (rays body-major, then ommatidium, then sub-ray) and write
+    y[b0 + body, i] = sum_k weights[i, k] · luminance of sub-ray (i, k)."""
+    n, k_sub = weights.shape
+    r = 0
+    for b in range(b0, b0 + prim.shape[0] // (n * k_sub)):
+        for i in range(n):
+            fp = footprint[i] if mipmap else 0.0
+            acc = 0.0
+            for k in range(k_sub):
+                f = prim[r]
+                lum = sky
+                if f >= 0:
+                    lum = shade_one(f, u[r], v[r], tfar[r], dirs[r, 0], dirs[r, 1], dirs[r, 2], fp, rows,
+                                    face_texture, atlas, rects, levels, textured, mipmap)
+                acc += weights[i, k] * lum
+                r += 1
+            y[b, i] = acc
+
+
+@numba.njit(cache=True, nogil=True)  # no fastmath: it must keep inf
+def _axis_hits(prim, tfar, b0, distance, mu):
+    """Distance and nearness rows from b0 on, from the hits of one ray per ommatidium (body-major)."""
+    n = distance.shape[1]
+    r = 0
+    for b in range(b0, b0 + prim.shape[0] // n):
+        for i in range(n):
+            if prim[r] >= 0:
+                distance[b, i] = tfar[r]
+                mu[b, i] = 1.0 / tfar[r]
+            else:
+                distance[b, i] = np.inf
+                mu[b, i] = 0.0
+            r += 1
+
+
+class Scratch:
+    """One process's reusable ray arrays for chunks of up to ``rays`` rays, grown on demand."""
+
+    def __init__(self):
+        self.origins = self.dirs = np.empty((0, 3), np.float32)
+
+    def rays(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        if count > len(self.dirs):
+            self.origins, self.dirs = np.empty((count, 3), np.float32), np.empty((count, 3), np.float32)
+        return self.origins[:count], self.dirs[:count]
+
+
+def render_bodies(scene, eye: EyeRays, poses: np.ndarray, b0: int, b1: int, out: ViewArrays,
+                  nearness: bool, scratch: Scratch) -> None:
+    """Render bodies [b0, b1) of ``poses`` (B, 12) through the Embree ``scene`` into rows of ``out``.
+
+    ``nearness``: cast the n axis rays per body for distance and mu when K > 1 (K = 1 reuses the
+    sub-ray hits); without it they are NaN there."""
+    t = eye.tables
+    count = (b1 - b0) * eye.n * eye.subrays
+    origins, dirs = scratch.rays(count)
+    _world_rays(poses, b0, b1, eye.directions.reshape(-1, 3), origins, dirs)
+    hits = scene.run(origins, dirs, output=1)
+    mipmap = eye.footprint is not None
+    footprint = eye.footprint if mipmap else np.zeros(1, np.float32)
+    _shade_reduce(hits["primID"], hits["tfar"], hits["u"], hits["v"], dirs, footprint, eye.weights,
+                  t.face_rows, t.face_texture, t.atlas, t.rects, t.levels, np.float32(t.sky), t.textured,
+                  mipmap, b0, out.y)
+    if eye.subrays == 1:
+        _axis_hits(hits["primID"], hits["tfar"], b0, out.distance, out.mu)
+    elif nearness:
+        origins, dirs = origins[: (b1 - b0) * eye.n], dirs[: (b1 - b0) * eye.n]
+        _world_rays(poses, b0, b1, eye.axes, origins, dirs)
+        hits = scene.run(origins, dirs, output=1)
+        _axis_hits(hits["primID"], hits["tfar"], b0, out.distance, out.mu)
+    else:
+        out.distance[b0:b1] = np.nan
+        out.mu[b0:b1] = np.nan
+
+
+def render_views(scene, eye: EyeRays, poses: np.ndarray, nearness: bool = True,
+                 scratch: Scratch | None = None) -> ViewArrays:
+    """All B views of ``poses`` (B, 12) in this process, chunk by chunk -> fresh ViewArrays (B, n)."""
+    bodies = len(poses)
+    out, scratch = ViewArrays.empty(bodies, eye.n), scratch or Scratch()
+    step = eye.chunk_bodies(bodies)
+    for b0 in range(0, bodies, step):
+        render_bodies(scene, eye, poses, b0, min(b0 + step, bodies), out, nearness, scratch)
+    return out

@@ -1,0 +1,89 @@
+"""Whole views rendered inside the ray casters (``views.py``, the fused path) against the torch path.
+
+The fused path makes its world rays with the same rounding as torch's einsum, so both cast the same
+rays: distance and mu agree to float32 rounding (in fact bit for bit). y differs by the shading
+arithmetic alone: both shaders read float32 tables, and on the house's fine level-0 textures each is
+3.3e-5 off the float64 reference (``World.luminance_at``) on identical hits, so y gets 5e-5 (forest:
+within 1e-5)."""
+
+import multiprocessing
+
+import numpy as np
+import pytest
+import torch
+
+from hebbvision.eye import get_eye
+from hebbvision.geometry import random_rotations
+from hebbvision.render.renderer import EyeRenderer
+from hebbvision.scenes import get_world
+
+B = 29  # not a multiple of any chunk size below
+BACKENDS = {"embree": {}, "embree-mp": {"num_workers": 2, "min_parallel_rays": 0}}
+
+
+@pytest.fixture(scope="module", params=["forest", "house"])
+def world(request):
+    return get_world(request.param, seed=0)
+
+
+@pytest.fixture(scope="module")
+def eye():
+    return get_eye("buchner71")
+
+
+@pytest.fixture(scope="module")
+def poses(world):
+    gen = torch.Generator().manual_seed(7)
+    p = torch.as_tensor(world.goal_position).expand(B, 3) + 0.5 * torch.randn(B, 3, generator=gen)
+    return random_rotations(B, gen), p
+
+
+Y_ATOL = 5e-5
+
+
+def assert_views_close(fused, ref):
+    assert fused.y.dtype == ref.y.dtype and fused.y.shape == ref.y.shape
+    np.testing.assert_allclose(fused.y.numpy(), ref.y.numpy(), rtol=0, atol=Y_ATOL)
+    np.testing.assert_allclose(fused.distance.numpy(), ref.distance.numpy(), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(fused.mu.numpy(), ref.mu.numpy(), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("mipmap", [True, False], ids=["mip", "level0"])
+@pytest.mark.parametrize("k", [1, 4])
+def test_fused_views_match_the_torch_path(world, eye, poses, k, mipmap):
+    with EyeRenderer(world, eye, subrays=k, shader="torch", mipmap=mipmap) as rend:
+        ref = rend.render(*poses)
+    assert torch.isinf(ref.distance).any() and torch.isfinite(ref.distance).mean(dtype=torch.float64) > 0.3
+    for backend, options in BACKENDS.items():
+        with EyeRenderer(world, eye, subrays=k, backend=backend, mipmap=mipmap, **options) as rend:
+            assert rend.fused
+            assert_views_close(rend.render(*poses), ref)
+            # a second, smaller batch on the same (already started) workers and shared blocks
+            small = rend.render(poses[0][:3], poses[1][:3])
+            np.testing.assert_allclose(small.y.numpy(), ref.y[:3].numpy(), rtol=0, atol=Y_ATOL)
+
+
+@pytest.mark.parametrize("backend", list(BACKENDS))
+def test_without_nearness(world, eye, poses, backend):
+    with EyeRenderer(world, eye, subrays=4, shader="torch") as rend:
+        ref = rend.render(*poses)
+    with EyeRenderer(world, eye, subrays=4, backend=backend, **BACKENDS[backend]) as rend:
+        view = rend.render(*poses, nearness=False)
+    np.testing.assert_allclose(view.y.numpy(), ref.y.numpy(), rtol=0, atol=Y_ATOL)
+    assert torch.isnan(view.distance).all() and torch.isnan(view.mu).all()
+
+
+def test_worker_death_raises_then_recovers(world, eye, poses):
+    if world.name != "forest":
+        pytest.skip("one world is enough")
+    with EyeRenderer(world, eye, subrays=1, backend="embree-mp", num_workers=2, min_parallel_rays=0,
+                     timeout=20.0) as rend:
+        expected = rend.render(*poses)
+        victim = multiprocessing.active_children()[0]
+        victim.kill()
+        victim.join(timeout=5.0)
+        with pytest.raises(RuntimeError, match="died"):
+            rend.render(*poses)
+        assert multiprocessing.active_children() == []
+        assert torch.equal(rend.render(*poses).y, expected.y)
+    assert multiprocessing.active_children() == []
