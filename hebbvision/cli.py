@@ -14,6 +14,13 @@ def _add_out(parser) -> None:
     parser.add_argument("--out", type=str, default="runs/latest", help="Run directory (created).")
 
 
+def _add_train_options(parser) -> None:
+    _add_out(parser)
+    parser.add_argument("--resume", type=str, default=None,
+                        help="Continue from this checkpoint.safetensors (its running sums continue exactly).")
+    parser.add_argument("--progress", type=bool, default=True, help="Show a progress bar.")
+
+
 def _prepare(argv, prog: str, description: str):
     cfg, options = parse_args(argv, prog, description, extra=_add_out)
     out = Path(options["out"])
@@ -23,14 +30,18 @@ def _prepare(argv, prog: str, description: str):
 
 def train_main(argv: list[str] | None = None) -> int:
     """Bootstrap the control tensors (Algorithm 1) in a simulated world; see README."""
-    _cfg, out = _prepare(argv, "hebbvision-train", train_main.__doc__)
-    print(f"hebbvision-train: resolved config written to {out / 'config.yaml'}.")
-    print(
-        "Not built yet: eyes, worlds and rendering (issue 3), control laws (issue 4) and Hebbian "
-        "bootstrapping (issue 5). Nothing was trained.",
-        file=sys.stderr,
-    )
-    return 0
+    import json
+
+    from .learning import train
+
+    cfg, options = parse_args(argv, "hebbvision-train", train_main.__doc__, extra=_add_train_options)
+    out = Path(options["out"])
+    save_config(cfg, out / "config.yaml")
+    summary = train(cfg, out, resume=options["resume"], progress=options["progress"])
+    if summary:
+        print(json.dumps(summary, indent=2))
+        print(f"tensorboard --logdir {out / 'tb'}", file=sys.stderr)
+    return 130 if summary.get("interrupted") else 0
 
 
 def eval_main(argv: list[str] | None = None) -> int:

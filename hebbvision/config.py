@@ -19,6 +19,7 @@ from typing import Literal
 import yaml
 
 __all__ = [
+    "BootstrapConfig",
     "Config",
     "ConfigError",
     "ControlConfig",
@@ -138,8 +139,12 @@ class EyeConfig:
         require("subdivisions", self.subdivisions, 0 <= self.subdivisions <= 6, "an integer in [0, 6]")
         require("n", self.n, self.n >= 12, "at least 12 directions")
         require("fov_deg", self.fov_deg, 0 < self.fov_deg < 180, "a field of view in (0, 180) degrees")
-        require("path", self.path, self.name not in ("csv", "compoundray") or self.path is not None,
-                f"a file path: eye '{self.name}' is read from a file")
+        require(
+            "path",
+            self.path,
+            self.name not in ("csv", "compoundray") or self.path is not None,
+            f"a file path: eye '{self.name}' is read from a file",
+        )
 
 
 @dataclass
@@ -170,8 +175,12 @@ class OpticsConfig:
         require("peak_time", self.peak_time, self.peak_time > 0, "a time > 0 s")
         require("sigma", self.sigma, self.sigma > 0, "a width > 0")
         require("lowpass_tau", self.lowpass_tau, self.lowpass_tau > 0, "a time constant > 0 s")
-        require("shot_noise_photons", self.shot_noise_photons, self.shot_noise_photons >= 0,
-                "photons per unit luminance >= 0 (0 = off)")
+        require(
+            "shot_noise_photons",
+            self.shot_noise_photons,
+            self.shot_noise_photons >= 0,
+            "photons per unit luminance >= 0 (0 = off)",
+        )
 
 
 @dataclass
@@ -190,8 +199,12 @@ class WorldConfig:
     """mesh: shade a mesh without colours or texture uniformly at this luminance (else it is an error)."""
 
     def __post_init__(self):
-        require("path", self.path, self.name != "mesh" or self.path is not None,
-                "a mesh file path when world.name is mesh")
+        require(
+            "path",
+            self.path,
+            self.name != "mesh" or self.path is not None,
+            "a mesh file path when world.name is mesh",
+        )
         require("sky_luminance", self.sky_luminance, 0 <= self.sky_luminance <= 1, "a luminance in [0, 1]")
 
 
@@ -244,6 +257,60 @@ class ControlConfig:
         require("lm_damping", self.lm_damping, self.lm_damping >= 0, "a damping >= 0")
 
 
+@dataclass
+class BootstrapConfig:
+    """Hebbian bootstrapping (Algorithm 1) and the train program."""
+
+    episodes: int = 20000
+    """Torque episodes (learn M) in the main world."""
+    force_episodes: int = 20000
+    """Force episodes (learn N), in worlds of the random collection unless force_worlds = main."""
+    duration: float = 0.2
+    """T: how long each constant random command is applied, s (from rest)."""
+    torque_std: float = 2.0e-12
+    """sigma of each torque component, N m (default: ~1 rad/s after T for the default body)."""
+    force_std: float = 1.0e-6
+    """sigma of each force component, N (default: ~0.2 m/s after T for the default body)."""
+    force_worlds: Literal["collection", "main"] = "collection"
+    """Where force episodes run: a random world collection (varied nearness; default) or the main world."""
+    collection_size: int = 64
+    """Number of worlds in the random collection (cycled)."""
+    remark2: bool = False
+    """Paper's shortcut (Remark 2): correlate the sensed velocities omega, v instead of tau, f."""
+    remark3: bool = False
+    """Paper's shortcut (Remark 3): N = s x M from the known directions (so not uncalibrated)."""
+    normalization: Literal["covariance", "inverse-covariance"] = "covariance"
+    """A = P M (Algorithm 1) or A = P^-1 M (whitened, as Censi & Murray's bilinear bootstrapping)."""
+    ridge: float = 1.0e-3
+    """inverse-covariance: ridge added to P, relative to its mean variance."""
+    decay: float = 1.0
+    """Per-batch forgetting factor of the running means (1: plain means)."""
+    calibration_samples: int = 2048
+    """Learning samples kept to settle the sign and scale of the learned tensors."""
+    heldout_states: int = 64
+    """Held-out states near the goal for the cosine to the known-geometry law."""
+    log_every: int = 8
+    """Batches between TensorBoard evaluations (Prop. 9 correlations, cosines, images)."""
+    checkpoint_every: int = 32
+    """Batches between checkpoints (and at the end and on Ctrl-C)."""
+
+    def __post_init__(self):
+        require("episodes", self.episodes, self.episodes >= 1, "an integer >= 1")
+        require("force_episodes", self.force_episodes, self.force_episodes >= 0, "an integer >= 0")
+        require("duration", self.duration, self.duration > 0, "a duration > 0 s")
+        require("torque_std", self.torque_std, self.torque_std > 0, "a torque > 0 N m")
+        require("force_std", self.force_std, self.force_std > 0, "a force > 0 N")
+        require("collection_size", self.collection_size, self.collection_size >= 1, "an integer >= 1")
+        require("decay", self.decay, 0 < self.decay <= 1, "a factor in (0, 1]")
+        require("ridge", self.ridge, self.ridge > 0, "a ridge > 0")
+        require(
+            "calibration_samples", self.calibration_samples, self.calibration_samples >= 16, "at least 16"
+        )
+        require("heldout_states", self.heldout_states, self.heldout_states >= 1, "an integer >= 1")
+        require("log_every", self.log_every, self.log_every >= 1, "an integer >= 1")
+        require("checkpoint_every", self.checkpoint_every, self.checkpoint_every >= 1, "an integer >= 1")
+
+
 def _spd(values: list[float]) -> bool:
     import numpy as np
 
@@ -271,6 +338,8 @@ class Config:
     """The batched simulator."""
     control: ControlConfig = field(default_factory=ControlConfig)
     """The control law and gains."""
+    bootstrap: BootstrapConfig = field(default_factory=BootstrapConfig)
+    """Hebbian bootstrapping and the train program."""
 
 
 def build_parser(prog: str = "hebbvision", description: str = ""):

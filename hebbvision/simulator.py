@@ -112,6 +112,19 @@ class Simulator:
         self._y: torch.Tensor | None = None
         self._filter = None
 
+    def set_world(self, world) -> None:
+        """Fly in another world from now on (the renderer is rebuilt; call reset next)."""
+        cfg = self.cfg
+        if self.renderer is not None:
+            self.renderer.close()
+        options = {} if cfg.render.workers is None or cfg.render.backend != "embree-mp" else {
+            "num_workers": cfg.render.workers}
+        self.world = world
+        self.renderer = EyeRenderer(world, self.eye, cfg.optics.subrays, cfg.render.backend,
+                                    cfg.optics.subray_seed, self.device, self.dtype,
+                                    mipmap=cfg.optics.mipmap, **options)
+        self.state = None
+
     # ---- poses ---------------------------------------------------------------------------------
     def clear_of_surfaces(self, rotation: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
         """(B, 3, 3), (B, 3) -> (B,) bool: no surface within ``sim.clearance`` along 256 directions.

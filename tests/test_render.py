@@ -11,7 +11,8 @@ from hebbvision.geometry import random_rotations, random_unit_vectors
 from hebbvision.optics import acceptance_subrays
 from hebbvision.render.raycast import make_raycaster
 from hebbvision.render.renderer import EyeRenderer
-from hebbvision.render.shader import LuminanceShader, _mip_pyramid
+from hebbvision.render.shade_kernel import fast_log2, shade_hits
+from hebbvision.render.shader import LuminanceShader, _fast_log2, _mip_pyramid
 from hebbvision.scenes import get_world
 
 WORLDS = ["forest", "house", "random"]
@@ -118,3 +119,26 @@ def test_batch_equals_single_renders():
             single = rend.render(r[b : b + 1], p[b : b + 1])
             torch.testing.assert_close(single.y[0], batch.y[b])
             torch.testing.assert_close(single.mu[0], batch.mu[b])
+
+
+def test_fast_log2_is_the_same_in_the_kernel_and_in_torch():
+    """The mip level's cheap log2: one rule in numba and in torch, within 0.008 of log2, exact at 2^k."""
+    gen = torch.Generator().manual_seed(0)
+    x = torch.exp(torch.empty(100_000).uniform_(0, 20, generator=gen))
+    x = torch.cat([x, 2.0 ** torch.arange(24)]).float()
+    kernel = np.array([fast_log2(np.float32(v)) for v in x.numpy()], np.float32)
+    np.testing.assert_allclose(kernel, _fast_log2(x).numpy(), rtol=0, atol=4e-6)
+    np.testing.assert_allclose(kernel, np.log2(x.double().numpy()), rtol=0, atol=0.008)
+    assert (kernel[-24:] == np.arange(24)).all()
+
+
+@pytest.mark.parametrize("mipmap", [True, False], ids=["mip", "level0"])
+def test_kernel_shade_hits_matches_the_torch_shader(world, mipmap):
+    hits, dirs = random_hits(world, 5000)
+    footprint = torch.full((5000,), 0.02) if mipmap else None
+    shader = LuminanceShader(world)
+    ref = shader(hits, dirs if mipmap else None, footprint).numpy()
+    fp = footprint.numpy() if mipmap else None
+    out = shade_hits(shader.tables(), hits.face.numpy(), hits.bary.numpy(), hits.t.numpy(),
+                     dirs.numpy() if mipmap else None, fp)
+    np.testing.assert_allclose(out, ref, rtol=0, atol=5e-5)

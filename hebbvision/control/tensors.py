@@ -93,6 +93,7 @@ class GeometricTensor(ControlTensor):
 
     def dense(self) -> torch.Tensor:
         """(n, 3, n) T[u, k, v] = w_v O[k, v, u] materialized (for comparison with learned tensors)."""
-        op = torch.sparse_coo_tensor(self.indices, self.values, (3 * self.n, self.n)).to_dense()
+        shape = (3 * self.n, self.n)
+        op = torch.sparse_coo_tensor(self.indices, self.values, shape, check_invariants=False).to_dense()
         op = op.reshape(3, self.n, self.n)  # [k, v, u]
         return (op * self.weights[None, :, None]).permute(2, 0, 1).contiguous()

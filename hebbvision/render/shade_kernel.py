@@ -8,17 +8,32 @@ and the two are tested against each other and against ``World.luminance_at``.
 
 The kernel reads the shader's tables (``ShadingTables``, plain numpy arrays, picklable and cheap to
 put in shared memory): per-face rows, the mip atlas and its level rectangles.
+
+Speed notes (``benchmarks/shade_kernel.py`` measures them):
+- One kernel call shades and reduces a whole chunk, and no helper it calls takes an array: numba
+  increfs/decrefs every array argument of an inlined or called jit function, two atomic operations
+  per array per hit, which cost more than all the shading arithmetic together.
+- All float32: Python float literals would promote every expression to float64, hence the ``_F*``
+  constants; floors of the (non-negative) texel coordinates are integer truncations.
+- Everything a hit needs from its face is in one 64-byte row (``kernel_rows``), texture index included.
+- Each atlas texel is stored with its right, lower and lower-right neighbours (``quad_atlas``): a
+  bilinear lookup is one 16-byte read in one cache line, not two rows' reads (mipmapped: -10 %).
+- The mip level uses ``fast_log2``, which the torch shader computes identically.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
+from numba import types
+from numba.extending import intrinsic
 
-__all__ = ["ShadingTables", "shade_hits", "shade_one"]
+__all__ = ["ShadingTables", "fast_log2", "kernel_rows", "quad_atlas", "shade_hits", "shade_reduce"]
+
+ROW = 16  # floats per kernel face row: the shader's 14, texture row base in ``rects`` (-1: none), pad
+_TEX = 14
 
 
 @dataclass(frozen=True)
@@ -30,6 +45,8 @@ class ShadingTables:
     atlas: (AH, AW) all textures' mip levels, each wrap-padded by one texel
     rects: (T * L, 4) x0 + 1, y0 + 1, width, height of each (texture, level), row tex * L + level
     levels: L;  sky: luminance of misses;  textured: whether any face is textured
+    rows: (F, 16) the kernel's face rows (``kernel_rows``);  quad: (AH·AW, 4) ``quad_atlas``: both
+    made from the above
     """
 
     face_rows: np.ndarray
@@ -39,57 +56,129 @@ class ShadingTables:
     levels: int
     sky: float
     textured: bool
+    rows: np.ndarray = field(init=False, repr=False, compare=False)
+    quad: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "rows", kernel_rows(self))
+        object.__setattr__(self, "quad", quad_atlas(self.atlas))
+
+
+def kernel_rows(tables: ShadingTables) -> np.ndarray:
+    """(F, 16) float32, one 64-byte row per face: the 14 shader quantities, then the face's first row
+    in ``rects`` (texture * levels, exact in float32; -1 if untextured or textures are off), 0."""
+    f = tables.face_rows.shape[0]
+    rows = np.zeros((f, ROW), np.float32)
+    rows[:, :14] = tables.face_rows
+    tex = tables.face_texture if tables.textured else np.full(f, -1)
+    rows[:, _TEX] = np.where(tex >= 0, tex * tables.levels, -1)
+    return rows
+
+
+def quad_atlas(atlas: np.ndarray) -> np.ndarray:
+    """(AH, AW) -> (AH·AW, 4) float32: texel j = (row, col) with its right, lower and lower-right
+    neighbours (zeros past the edge, never read: every level rect is padded by a wrapped texel)."""
+    a = np.pad(atlas, ((0, 1), (0, 1)))
+    return np.ascontiguousarray(np.stack([a[:-1, :-1], a[:-1, 1:], a[1:, :-1], a[1:, 1:]], -1).reshape(-1, 4),
+                                np.float32)
+
+
+@intrinsic
+def _bits(typingctx, x):
+    """The int32 bit pattern of a float32."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(types.int32))
+
+    return types.int32(types.float32), codegen
+
+
+@intrinsic
+def _float(typingctx, i):
+    """The float32 with an int32 bit pattern."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(types.float32))
+
+    return types.float32(types.int32), codegen
+
+
+_F0, _F1, _FHALF, _FMINCOS, _FMAXT = (np.float32(x) for x in (0.0, 1.0, 0.5, 0.1, 1e6))
+_LOG2_C = np.float32(0.3466)  # fast_log2's mantissa curvature: the minimax choice (see there)
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
-def _bilinear(atlas, rects, index, u, v):
-    x0, y0, width, height = rects[index, 0], rects[index, 1], rects[index, 2], rects[index, 3]
-    x = x0 + (u - math.floor(u)) * width - 0.5
-    y = y0 + (v - math.floor(v)) * height - 0.5
-    c, r = math.floor(x), math.floor(y)
-    fx, fy = x - c, y - r
-    top = atlas[r, c] * (1.0 - fx) + atlas[r, c + 1] * fx
-    bottom = atlas[r + 1, c] * (1.0 - fx) + atlas[r + 1, c + 1] * fx
-    return top * (1.0 - fy) + bottom * fy
+def fast_log2(x):
+    """log2 of a positive normal float32 to 0.008: exponent + m + c m (1 - m), m in [0, 1) the
+    mantissa's fraction (exact at powers of two, continuous, increasing). Why: libm's log2 costs
+    ~10 ns a hit, this ~1 ns, and a mip level needs no more accuracy. The torch shader computes the
+    same with ``torch.frexp`` (``shader._fast_log2``), so both pick the same level to float rounding."""
+    b = _bits(x)
+    m = _float((b & 0x007FFFFF) | 0x3F800000) - _F1  # x = 2^e (1 + m)
+    return np.float32((b >> 23) - 127) + (m + _LOG2_C * m * (_F1 - m))
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
-def shade_one(f, u, v, t, dx, dy, dz, footprint, rows, face_texture, atlas, rects, levels, textured, mipmap):
-    """Luminance of one hit: face f >= 0, barycentrics (u, v), distance t, unit world direction
-    (dx, dy, dz), footprint (radians, read only if ``mipmap``). Inlined into every loop that shades."""
-    lum = rows[f, 0] + u * rows[f, 1] + v * rows[f, 2]
-    tex = face_texture[f] if textured else -1
-    if tex >= 0:
-        tu = rows[f, 3] + u * rows[f, 4] + v * rows[f, 5]
-        tv = rows[f, 6] + u * rows[f, 7] + v * rows[f, 8]
-        level = 0.0
-        if mipmap:
-            cos = abs(rows[f, 9] * dx + rows[f, 10] * dy + rows[f, 11] * dz)
-            texels = min(t, 1e6) * footprint / max(cos, 0.1) * rows[f, 12]
-            level = min(math.log2(max(texels, 1.0)), rows[f, 13])
-        low = math.floor(level)
-        frac = level - low
-        base = tex * levels
-        sample = _bilinear(atlas, rects, base + low, tu, tv)
-        if frac > 0.0:
-            high = min(low + 1, int(rows[f, 13]))
-            sample += frac * (_bilinear(atlas, rects, base + high, tu, tv) - sample)
-        lum *= sample
-    return lum
+def _texel(x0, y0, width, height, u, v, stride):
+    """Flat atlas index of the top-left texel of a bilinear lookup at tile uv (u, v >= 0, so that
+    truncation is the floor: torch.frac wraps the same way) in a level rect, and the weights fx, fy."""
+    x = x0 + (u - np.float32(int(u))) * width - _FHALF  # >= x0 - 1/2 > 0
+    y = y0 + (v - np.float32(int(v))) * height - _FHALF
+    c, r = int(x), int(y)
+    return r * stride + c, x - np.float32(c), y - np.float32(r)
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
+def _lerp2(a, b, c, d, fx, fy):
+    """Bilinear mix of the 2x2 texels a b / c d."""
+    top = a + fx * (b - a)
+    return top + fy * (c + fx * (d - c) - top)
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True)
-def _shade(face, bary, t, directions, footprint, rows, face_texture, atlas, rects, levels, sky,
-           textured, mipmap, out):
-    for i in range(face.shape[0]):
-        f = face[i]
-        if f < 0:
-            out[i] = sky
-            continue
-        j = i if mipmap else 0
-        out[i] = shade_one(f, bary[i, 0], bary[i, 1], t[i], directions[j, 0], directions[j, 1],
-                           directions[j, 2], footprint[j], rows, face_texture, atlas, rects, levels,
-                           textured, mipmap)
+def shade_reduce(prim, tfar, u, v, dirs, footprint, weights, rows, quad, stride, rects, sky, mipmap, out):
+    """Shade R = G·n·K hits (ray r = (g·n + i)·K + k) and reduce each group of K sub-rays:
+    out[g, i] = sum_k weights[i, k] · luminance of ray r.
+
+    prim (R,) face (< 0 miss), tfar (R,), u, v (R,) barycentrics; dirs (R, 3) unit world directions
+    and footprint (n,) radians, read only if ``mipmap``; rows (F, 16) ``kernel_rows``; quad (AH·AW, 4)
+    ``quad_atlas`` of an atlas ``stride`` (AW) texels wide; rects (T·L, 4); weights (n, K); out (G, n)."""
+    n, k_sub = weights.shape
+    r = 0
+    for g in range(prim.shape[0] // (n * k_sub)):
+        for i in range(n):
+            fp = footprint[i] if mipmap else _F0
+            acc = _F0
+            for k in range(k_sub):
+                f = prim[r]
+                lum = sky
+                if f >= 0:
+                    uu, vv = u[r], v[r]
+                    lum = rows[f, 0] + uu * rows[f, 1] + vv * rows[f, 2]
+                    base = int(rows[f, _TEX])
+                    if base >= 0:
+                        tu = rows[f, 3] + uu * rows[f, 4] + vv * rows[f, 5]
+                        tv = rows[f, 6] + uu * rows[f, 7] + vv * rows[f, 8]
+                        top = rows[f, 13]
+                        level = _F0
+                        if mipmap:
+                            cos = abs(rows[f, 9] * dirs[r, 0] + rows[f, 10] * dirs[r, 1]
+                                      + rows[f, 11] * dirs[r, 2])
+                            texels = min(tfar[r], _FMAXT) * fp / max(cos, _FMINCOS) * rows[f, 12]
+                            level = min(fast_log2(max(texels, _F1)), top)
+                        low = int(level)  # level >= 0
+                        frac = level - np.float32(low)
+                        q = base + low
+                        j, fx, fy = _texel(rects[q, 0], rects[q, 1], rects[q, 2], rects[q, 3], tu, tv, stride)
+                        sample = _lerp2(quad[j, 0], quad[j, 1], quad[j, 2], quad[j, 3], fx, fy)
+                        if frac > _F0:  # trilinear: mix in the next level (the top repeats itself)
+                            q = base + min(low + 1, int(top))
+                            j, fx, fy = _texel(rects[q, 0], rects[q, 1], rects[q, 2], rects[q, 3], tu, tv,
+                                               stride)
+                            hi = _lerp2(quad[j, 0], quad[j, 1], quad[j, 2], quad[j, 3], fx, fy)
+                            sample += frac * (hi - sample)
+                        lum *= sample
+                acc += weights[i, k] * lum
+                r += 1
+            out[g, i] = acc
 
 
 def shade_hits(tables: ShadingTables, face: np.ndarray, bary: np.ndarray, t: np.ndarray,
@@ -100,8 +189,14 @@ def shade_hits(tables: ShadingTables, face: np.ndarray, bary: np.ndarray, t: np.
     n = face.shape[0]
     out = np.empty(n, np.float32) if out is None else out
     mipmap = directions is not None and footprint is not None
-    if not mipmap:
-        directions, footprint = np.zeros((1, 3), np.float32), np.zeros(1, np.float32)
-    _shade(face, bary, t, directions, footprint, tables.face_rows, tables.face_texture, tables.atlas,
-           tables.rects, tables.levels, np.float32(tables.sky), tables.textured, mipmap, out)
+    f32 = lambda x: np.ascontiguousarray(x, np.float32)  # noqa: E731
+    if mipmap:
+        directions, footprint = f32(directions), f32(np.broadcast_to(footprint, (n,)))
+    else:
+        directions, footprint = np.zeros((1, 3), np.float32), np.zeros(n, np.float32)
+    bary = f32(bary)
+    # each hit its own group of one sub-ray of weight 1 (n = R, K = 1)
+    shade_reduce(np.ascontiguousarray(face, np.int64), f32(t), bary[:, 0].copy(), bary[:, 1].copy(),
+                 directions, footprint, np.ones((n, 1), np.float32), tables.rows, tables.quad,
+                 tables.atlas.shape[1], tables.rects, np.float32(tables.sky), mipmap, out.reshape(1, n))
     return out

@@ -129,13 +129,13 @@ class LuminanceShader:
         return torch.where(hit, lum, torch.full_like(lum, self.sky)).reshape(shape)
 
     def _level(self, t, rows, directions, footprint) -> torch.Tensor:
-        """(R,) mip level: log2 of the footprint in texels, in [0, top level of the face's texture]."""
+        """(R,) mip level: (fast) log2 of the footprint in texels, in [0, top level of the face's texture]."""
         n = rows[_NORMAL]
         d = directions.T
         cos = torch.addcmul(torch.addcmul(n[0] * d[0], n[1], d[1]), n[2], d[2])
         cos = cos.abs().clamp(min=0.1)  # grazing rays smear, to a limit
         texels = t.clamp(max=1e6) * footprint / cos * rows[_TPM]
-        return torch.minimum(torch.log2(texels.clamp(min=1.0)), rows[_TOP])
+        return torch.minimum(_fast_log2(texels.clamp(min=1.0)), rows[_TOP])
 
     def _sample(self, tex: torch.Tensor, level: torch.Tensor, uv: tuple) -> torch.Tensor:
         """(R,) bilinear wrap-around lookup at tile uv; texel (row, col) centred at ((col+.5)/W, (row+.5)/H).
@@ -149,6 +149,18 @@ class LuminanceShader:
         out = F.grid_sample(self.atlas, grid[None, None], mode="bilinear", padding_mode="border",
                             align_corners=False)
         return out.reshape(-1)
+
+
+# log2 ~ exponent + m + c m (1 - m) of the mantissa fraction m: the CPU kernel's cheap log2
+# (``shade_kernel.fast_log2``, to 0.008), here the same arithmetic, so that both pick the same mip level
+_LOG2_C = 0.3466
+
+
+def _fast_log2(x: torch.Tensor) -> torch.Tensor:
+    """(R,) positive normal floats -> their fast_log2 (x = mantissa 2^exponent, mantissa in [0.5, 1))."""
+    mantissa, exponent = torch.frexp(x)
+    m = 2.0 * mantissa - 1.0  # x = 2^(exponent - 1) (1 + m), m in [0, 1), exact
+    return (exponent - 1).to(x.dtype) + (m + _LOG2_C * m * (1.0 - m))
 
 
 def _mip_pyramid(image: torch.Tensor) -> list[torch.Tensor]:

@@ -21,9 +21,10 @@ import numpy as np
 from numba import types
 from numba.extending import intrinsic
 
-from .shade_kernel import ShadingTables, shade_one
+from .shade_kernel import ShadingTables
+from .shade_kernel import shade_reduce as _shade
 
-__all__ = ["EyeRays", "ViewArrays", "pose_rows", "render_bodies", "render_views"]
+__all__ = ["EyeRays", "ViewArrays", "pose_rows", "render_bodies", "render_views", "shade_reduce"]
 
 CHUNK_RAYS = 32768  # rays cast per chunk of bodies: Embree's outputs and the shading stay in cache
 
@@ -113,28 +114,6 @@ def _world_rays(poses, b0, b1, body_dirs, origins, dirs):
             r += 1
 
 
-@numba.njit(cache=True, nogil=True, fastmath=True)
-def _shade_reduce(prim, tfar, u, v, dirs, footprint, weights, rows, face_texture, atlas, rects, levels,
-                  sky, textured, mipmap, b0, y):
-    """Shade Embree's hits of whole bodies (rays body-major, then ommatidium, then sub-ray) and write
-    y[b0 + body, i] = sum_k weights[i, k] · luminance of sub-ray (i, k)."""
-    n, k_sub = weights.shape
-    r = 0
-    for b in range(b0, b0 + prim.shape[0] // (n * k_sub)):
-        for i in range(n):
-            fp = footprint[i] if mipmap else 0.0
-            acc = 0.0
-            for k in range(k_sub):
-                f = prim[r]
-                lum = sky
-                if f >= 0:
-                    lum = shade_one(f, u[r], v[r], tfar[r], dirs[r, 0], dirs[r, 1], dirs[r, 2], fp, rows,
-                                    face_texture, atlas, rects, levels, textured, mipmap)
-                acc += weights[i, k] * lum
-                r += 1
-            y[b, i] = acc
-
-
 @numba.njit(cache=True, nogil=True)  # no fastmath: it must keep inf
 def _axis_hits(prim, tfar, b0, distance, mu):
     """Distance and nearness rows from b0 on, from the hits of one ray per ommatidium (body-major)."""
@@ -163,22 +142,28 @@ class Scratch:
         return self.origins[:count], self.dirs[:count]
 
 
+def shade_reduce(eye: EyeRays, hits: dict, dirs: np.ndarray, b0: int, y: np.ndarray) -> None:
+    """Shade one chunk's Embree ``hits`` (whole bodies from b0 on, rays body-major, then ommatidium,
+    then sub-ray; world ``dirs``) and write y[b0 + body, i] = sum_k weights[i, k] · luminance."""
+    t = eye.tables
+    mipmap = eye.footprint is not None
+    footprint = eye.footprint if mipmap else np.zeros(1, np.float32)
+    bodies = len(hits["primID"]) // (eye.n * eye.subrays)
+    _shade(hits["primID"], hits["tfar"], hits["u"], hits["v"], dirs, footprint, eye.weights, t.rows, t.quad,
+           t.atlas.shape[1], t.rects, np.float32(t.sky), mipmap, y[b0 : b0 + bodies])
+
+
 def render_bodies(scene, eye: EyeRays, poses: np.ndarray, b0: int, b1: int, out: ViewArrays,
                   nearness: bool, scratch: Scratch) -> None:
     """Render bodies [b0, b1) of ``poses`` (B, 12) through the Embree ``scene`` into rows of ``out``.
 
     ``nearness``: cast the n axis rays per body for distance and mu when K > 1 (K = 1 reuses the
     sub-ray hits); without it they are NaN there."""
-    t = eye.tables
     count = (b1 - b0) * eye.n * eye.subrays
     origins, dirs = scratch.rays(count)
     _world_rays(poses, b0, b1, eye.directions.reshape(-1, 3), origins, dirs)
     hits = scene.run(origins, dirs, output=1)
-    mipmap = eye.footprint is not None
-    footprint = eye.footprint if mipmap else np.zeros(1, np.float32)
-    _shade_reduce(hits["primID"], hits["tfar"], hits["u"], hits["v"], dirs, footprint, eye.weights,
-                  t.face_rows, t.face_texture, t.atlas, t.rects, t.levels, np.float32(t.sky), t.textured,
-                  mipmap, b0, out.y)
+    shade_reduce(eye, hits, dirs, b0, out.y)
     if eye.subrays == 1:
         _axis_hits(hits["primID"], hits["tfar"], b0, out.distance, out.mu)
     elif nearness:

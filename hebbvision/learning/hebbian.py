@@ -1,0 +1,120 @@
+"""Hebbian accumulators of Algorithm 1: M, N (correlations of commands, image motion and image) and
+the covariance P of the image, as normalized running means; A = P M and B = P N.
+
+    M^{uk}_s = E[ a^k y_dot^u y_s ]         N^{uk}_s = E[ b^k y_dot^u y_s ]         P = cov(y)
+
+a is the torque (or, with Remark 2, the sensed angular velocity), b the force (or linear velocity).
+Sums are kept in float64 with their total weight, so the running mean is exact however long the run,
+two runs' sums add (torch.distributed all-reduce), and a resumed run continues bit for bit. An optional
+per-batch decay ``gamma`` (< 1) makes them exponentially forgetting means (the paper's omitted decay term).
+Nothing here reads the eye's directions: only the images and the agent's own commands.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+__all__ = ["HebbianAccumulator"]
+
+
+class HebbianAccumulator(nn.Module):
+    """Buffers (all float64): M_sum, N_sum (n, 3, n) [u, k, s]; y_sum (n,), yy_sum (n, n); weights."""
+
+    def __init__(self, n: int, decay: float = 1.0):
+        super().__init__()
+        self.n, self.decay = n, decay
+        f64 = torch.float64
+        self.register_buffer("M_sum", torch.zeros(n, 3, n, dtype=f64))
+        self.register_buffer("N_sum", torch.zeros(n, 3, n, dtype=f64))
+        self.register_buffer("M_weight", torch.zeros((), dtype=f64))
+        self.register_buffer("N_weight", torch.zeros((), dtype=f64))
+        self.register_buffer("y_sum", torch.zeros(n, dtype=f64))
+        self.register_buffer("yy_sum", torch.zeros(n, n, dtype=f64))
+        self.register_buffer("y_weight", torch.zeros((), dtype=f64))
+
+    @staticmethod
+    def correlation(command: torch.Tensor, y_dot: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """(S, 3), (S, n), (S, n) samples -> (n, 3, n) sum_i command_i^k y_dot_i^u y_i^s.
+
+        One (3n x S) @ (S x n) product in the images' dtype (float32: the fast path), summed into
+        float64 by the caller.
+        """
+        n = y.shape[-1]
+        left = (y_dot[:, :, None] * command[:, None, :]).reshape(-1, n * 3)  # (S, 3n): [u, k]
+        return (left.T @ y).reshape(n, 3, n)
+
+    @torch.no_grad()
+    def update(
+        self,
+        y: torch.Tensor,
+        y_dot: torch.Tensor,
+        torque: torch.Tensor | None = None,
+        force: torch.Tensor | None = None,
+        weight: float = 1.0,
+    ) -> None:
+        """Add S samples (S, n) images and image motion with their commands (S, 3), each of ``weight``
+        (the step dt: the sums are then the time integrals of Algorithm 1). Pass all steps of a batch
+        at once: one large float32 product, folded into the float64 sums once."""
+
+        def fold(total: torch.Tensor, batch: torch.Tensor) -> None:
+            if self.decay != 1.0:  # a full pass over a 47 MB buffer: skip it for plain means
+                total.mul_(self.decay)
+            total.add_(batch.double(), alpha=weight)
+
+        count = torch.tensor(float(y.shape[0]), dtype=torch.float64)
+        if torque is not None:
+            fold(self.M_sum, self.correlation(torque, y_dot, y))
+            fold(self.M_weight, count)
+        if force is not None:
+            fold(self.N_sum, self.correlation(force, y_dot, y))
+            fold(self.N_weight, count)
+        fold(self.y_sum, y.sum(0))
+        fold(self.yy_sum, y.T @ y)
+        fold(self.y_weight, count)
+
+    # ---- the means ---------------------------------------------------------------------------------
+    def M(self) -> torch.Tensor:
+        """(n, 3, n) float64 running mean of a^k y_dot^u y_s."""
+        return self.M_sum / self.M_weight.clamp(min=1e-300)
+
+    def N(self) -> torch.Tensor:
+        """(n, 3, n) float64 running mean of b^k y_dot^u y_s."""
+        return self.N_sum / self.N_weight.clamp(min=1e-300)
+
+    def P(self) -> torch.Tensor:
+        """(n, n) float64 covariance of the image."""
+        w = self.y_weight.clamp(min=1e-300)
+        mean = self.y_sum / w
+        return self.yy_sum / w - torch.outer(mean, mean)
+
+    def mean_image(self) -> torch.Tensor:
+        return self.y_sum / self.y_weight.clamp(min=1e-300)
+
+    def tensors(
+        self, normalization: str = "covariance", ridge: float = 1e-3
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Step 5 of Algorithm 1: (A, B) (n, 3, n) float64, A^{uk}_v = sum_s P_vs M^{uk}_s.
+
+        ``normalization="inverse-covariance"``: P^-1 instead of P (regularized by ``ridge`` times the
+        mean variance), the whitening of Censi & Murray's bilinear bootstrapping.
+        """
+        p = self.P()
+        if normalization == "inverse-covariance":
+            reg = ridge * p.diagonal().mean().clamp(min=1e-12)
+            p = torch.linalg.inv(p + reg * torch.eye(self.n, dtype=p.dtype, device=p.device))
+        elif normalization != "covariance":
+            raise ValueError(f"normalization = {normalization!r}: covariance or inverse-covariance")
+        return self.M() @ p, self.N() @ p  # P symmetric: sum_s M[u, k, s] P[s, v]
+
+    def reduced(self) -> HebbianAccumulator:
+        """A copy whose sums are summed over the processes of torch.distributed (a plain copy when not
+        distributed): each rank keeps accumulating its own share, so nothing is counted twice."""
+        import torch.distributed as dist
+
+        out = HebbianAccumulator(self.n, self.decay).to(self.M_sum.device)
+        out.load_state_dict(self.state_dict())
+        if dist.is_available() and dist.is_initialized():
+            for buf in out.buffers():
+                dist.all_reduce(buf)
+        return out

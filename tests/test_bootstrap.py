@@ -1,0 +1,248 @@
+"""Hebbian bootstrapping: the accumulators against brute force, the uncalibrated-eye (permutation)
+invariance, exact resume, checkpoints that fail clearly, and the train program end to end."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from hebbvision import load_config
+from hebbvision.checkpoint import CheckpointError, load_checkpoint, load_controller, save_checkpoint
+from hebbvision.learning import Bootstrapper, HebbianAccumulator, Plan
+from hebbvision.simulator import Simulator
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "--bootstrap.episodes",
+    "32",
+    "--bootstrap.force_episodes",
+    "32",
+    "--sim.batch_size",
+    "16",
+    "--bootstrap.force_worlds",
+    "main",
+]
+
+
+def test_accumulator_matches_brute_force():
+    gen = torch.Generator().manual_seed(0)
+    n, s = 7, 50
+    y, yd, tau, f = (
+        torch.rand(s, n, generator=gen),
+        torch.randn(s, n, generator=gen),
+        torch.randn(s, 3, generator=gen),
+        torch.randn(s, 3, generator=gen),
+    )
+    acc = HebbianAccumulator(n)
+    acc.update(y[:20], yd[:20], torque=tau[:20], weight=0.01)
+    acc.update(y[20:], yd[20:], torque=tau[20:], force=f[20:], weight=0.01)
+    m = torch.einsum("ik,iu,is->uks", tau.double(), yd.double(), y.double()) / s
+    n_mean = torch.einsum("ik,iu,is->uks", f[20:].double(), yd[20:].double(), y[20:].double()) / 30
+    torch.testing.assert_close(acc.M(), m)
+    torch.testing.assert_close(acc.N(), n_mean)
+    torch.testing.assert_close(acc.P(), torch.cov(y.double().T, correction=0))
+    a, _b = acc.tensors()
+    torch.testing.assert_close(a, torch.einsum("uks,sv->ukv", m, acc.P()))
+    a_inv, _ = acc.tensors("inverse-covariance", ridge=1e-3)
+    assert a_inv.shape == (n, 3, n) and torch.isfinite(a_inv).all()
+
+
+def test_plan_alternates_and_covers_every_batch():
+    plan = Plan(5, 3)
+    kinds = [plan.kind(j) for j in range(plan.total)]
+    assert kinds[:6] == [
+        ("torque", 0),
+        ("force", 0),
+        ("torque", 1),
+        ("force", 1),
+        ("torque", 2),
+        ("force", 2),
+    ]
+    assert sorted(k for k in kinds if k[0] == "torque") == [("torque", i) for i in range(5)]
+    assert sorted(k for k in kinds if k[0] == "force") == [("force", i) for i in range(3)]
+
+
+def run_boot(cfg, eye=None, batches=None):
+    sim = Simulator(cfg, eye=eye)
+    boot = Bootstrapper(cfg, sim)
+    boot.run_batches(batches if batches is not None else boot.my_batches())
+    return boot, sim
+
+
+def test_permuted_eye_learns_the_same_controller_up_to_the_permutation():
+    """The zero-configuration claim: nothing in learning reads the ommatidia's directions, so an eye
+    with its ommatidia shuffled learns the shuffled tensors (K = 1: the same rays in another order)."""
+    cfg = load_config("configs/smoke.yaml", TINY)
+    boot, sim = run_boot(cfg)
+    perm_eye = sim.eye.permuted(11)
+    boot_p, sim_p = run_boot(cfg, eye=perm_eye)
+    perm = perm_eye.permutation
+    t, tp = boot.tensors(), boot_p.tensors()
+    for key in ("A", "B"):
+        scale = float(t[key].abs().max())
+        torch.testing.assert_close(_unpermute(tp[key], perm), t[key], rtol=1e-4, atol=1e-6 * scale)
+    assert tp["c_a"] == pytest.approx(t["c_a"], rel=1e-4) and tp["c_b"] == pytest.approx(t["c_b"], rel=1e-4)
+    sim.close()
+    sim_p.close()
+
+
+def _unpermute(tensor, perm):
+    """T_perm[i, k, j] = T[perm[i], k, perm[j]]  ->  T."""
+    out = torch.empty_like(tensor)
+    out[perm[:, None], :, perm[None, :]] = tensor.permute(0, 2, 1)
+    return out
+
+
+def test_resume_continues_the_running_sums_exactly(tmp_path):
+    from hebbvision.learning.train import _checkpoint, _resume
+
+    cfg = load_config("configs/smoke.yaml", TINY)
+    straight, sim = run_boot(cfg)
+    sim.close()
+    first, sim1 = run_boot(cfg, batches=[0, 1])
+    path = tmp_path / "ck.safetensors"
+    _checkpoint(path, first, first.acc, first.tensors(), 1.0, {})
+    sim1.close()
+    sim2 = Simulator(cfg)
+    resumed = Bootstrapper(cfg, sim2)
+    _resume(path, resumed)
+    resumed.run_batches(resumed.my_batches())
+    for key, value in straight.acc.state_dict().items():
+        torch.testing.assert_close(resumed.acc.state_dict()[key], value, rtol=0, atol=0)
+    assert resumed.episodes_done == straight.episodes_done
+    sim2.close()
+
+
+def test_checkpoint_errors_name_the_problem(tmp_path):
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "missing.safetensors")
+    junk = tmp_path / "notes.txt"
+    junk.write_text("hello, this is not a checkpoint at all\n" * 10)
+    with pytest.raises(CheckpointError, match="not a hebbvision checkpoint"):
+        load_checkpoint(junk)
+    good = save_checkpoint(tmp_path / "good.safetensors", {"A": torch.ones(10, 3, 10)}, {"kind": "test"})
+    data = good.read_bytes()
+    truncated = tmp_path / "truncated.safetensors"
+    truncated.write_bytes(data[: len(data) - 100])
+    with pytest.raises(CheckpointError, match="damaged or truncated"):
+        load_checkpoint(truncated)
+
+
+def test_atomic_write_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
+    import safetensors.torch
+
+    path = save_checkpoint(tmp_path / "ck.safetensors", {"x": torch.zeros(3)}, {"v": 1})
+
+    def crash(*args, **kwargs):
+        raise OSError("disk died mid-write")
+
+    monkeypatch.setattr(safetensors.torch, "save_file", crash)
+    with pytest.raises(OSError, match="disk died"):
+        save_checkpoint(path, {"x": torch.ones(3)}, {"v": 2})
+    tensors, meta = load_checkpoint(path)
+    assert meta == {"v": 1} and (tensors["x"] == 0).all()
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def run_train(args, **kw):
+    return subprocess.run(
+        [sys.executable, "train.py", *args], cwd=ROOT, capture_output=True, text=True, timeout=600, **kw
+    )
+
+
+def test_train_program_end_to_end(tmp_path):
+    out = tmp_path / "run"
+    proc = run_train(["--config", "configs/smoke.yaml", "--out", str(out), "--progress", "false"])
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    for key in (
+        "episodes",
+        "seconds",
+        "episodes_per_second",
+        "cosine_tau",
+        "cosine_f",
+        "prop9_corr_M",
+        "prop9_corr_N",
+    ):
+        assert key in summary
+    assert summary["episodes"] == 64
+    assert list((out / "tb").glob("events.out.tfevents.*"))
+    ctrl = load_controller(out / "checkpoint.safetensors")
+    y = torch.rand(2, ctrl.n)
+    tau, _f = ctrl(y, torch.zeros_like(y), y)
+    assert tau.shape == (2, 3) and torch.isfinite(tau).all()
+    from hebbvision.eye import get_eye
+
+    with pytest.raises(CheckpointError, match=r"learned with eye 'buchner71'.*icosphere"):
+        load_controller(out / "checkpoint.safetensors", eye=get_eye("icosphere", subdivisions=2))
+    load_controller(out / "checkpoint.safetensors", eye=get_eye("buchner71"))
+
+
+def test_ctrl_c_keeps_a_usable_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    args = [
+        "--config",
+        "configs/smoke.yaml",
+        "--out",
+        str(out),
+        "--progress",
+        "false",
+        "--bootstrap.episodes",
+        "100000",
+        "--bootstrap.checkpoint_every",
+        "100000",
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, "train.py", *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(12)
+    proc.send_signal(signal.SIGINT)
+    _stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 130, stderr[-3000:]
+    _tensors, meta = load_checkpoint(out / "checkpoint.safetensors")
+    assert meta["interrupted"] and meta["episodes"] > 0
+    assert json.loads((out / "summary.json").read_text())["interrupted"] is True
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs processes")
+def test_torchrun_two_processes_match_one(tmp_path):
+    """Episodes split over 2 gloo ranks, accumulators all-reduced: the same tensors as one process."""
+    common = ["--config", "configs/smoke.yaml", "--progress", "false"]
+    one = run_train([*common, "--out", str(tmp_path / "one")])
+    assert one.returncode == 0, one.stderr[-3000:]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    two = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--standalone",
+            "--nproc_per_node",
+            "2",
+            "train.py",
+            *common,
+            "--out",
+            str(tmp_path / "two"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
+    assert two.returncode == 0, two.stderr[-3000:]
+    a, _ = load_checkpoint(tmp_path / "one" / "checkpoint.safetensors")
+    b, _meta = load_checkpoint(tmp_path / "two" / "checkpoint.safetensors")
+    for key in ("acc.M_sum", "acc.N_sum", "acc.yy_sum", "A", "B"):
+        torch.testing.assert_close(b[key], a[key], rtol=1e-4, atol=1e-6 * float(a[key].abs().max()))
+    assert json.loads((tmp_path / "two" / "summary.json").read_text())["world_size"] == 2
