@@ -1,5 +1,6 @@
-# The paper's setting (default config of the main job): forest world, the 1,398-ommatidia
-# Drosophila eye, 20,000 learning episodes. Units: SI, fly-like scale (see README).
+# The paper's setting (the main job's default config): forest world, the 1,398-ommatidia Drosophila
+# eye, 20,000 learning episodes. SI units, fly-like scale (see README). Unset keys take the defaults
+# documented in hebbvision/config.py (hebbvision-train --help lists them all).
 run:
   seed: 0
   device: cpu
@@ -11,3 +12,28 @@ dynamics:
   inertia: [4.0e-13, 4.0e-13, 4.0e-13]
   damping_rot: 4.0e-13
   damping_trans: 1.0e-6
+eye:
+  name: buchner71
+optics:
+  subrays: 7
+  filter: lognormal
+  quantize: true
+world:
+  name: forest
+  seed: 0
+render:
+  backend: embree-mp
+sim:
+  batch_size: 256
+control:
+  law: pd
+  k_p: 1.0
+  k_d: 0.5
+  alpha: 0.2
+bootstrap:
+  episodes: 20000
+  force_episodes: 20000
+  duration: 0.2
+  force_worlds: collection
+  subrays: 1
+  normalization: inverse-covariance

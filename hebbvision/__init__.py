@@ -2,7 +2,8 @@
 
 A batched torch simulator of a fully actuated rigid body on SE(3) that sees 3D worlds through the
 *Drosophila* compound eye, the control laws of Han, Censi, Straw & Murray as one tensor controller,
-and Hebbian bootstrapping of its control tensors.
+and Hebbian bootstrapping of its control tensors. Heavy submodules (scenes, render, learning) are
+imported on first use of their names, so ``import hebbvision`` stays light.
 """
 
 from .config import Config, ConfigError, load_config, save_config
@@ -10,14 +11,57 @@ from .dynamics import BodyParams, BodyState, NonFiniteStateError, RigidBody
 
 __version__ = "0.1.0"
 
+_LAZY = {
+    "Eye": "eye",
+    "get_eye": "eye",
+    "available_eyes": "eye",
+    "World": "scenes",
+    "get_world": "scenes",
+    "load_world": "scenes",
+    "WorldLoadError": "scenes",
+    "Simulator": "simulator",
+    "Observation": "simulator",
+    "EyeRenderer": "render.renderer",
+    "TensorController": "control",
+    "make_law": "control",
+    "law_from_config": "control",
+    "load_controller": "checkpoint",
+    "CheckpointError": "checkpoint",
+    "train": "learning",
+}
+
 __all__ = [
     "BodyParams",
     "BodyState",
+    "CheckpointError",
     "Config",
     "ConfigError",
+    "Eye",
+    "EyeRenderer",
     "NonFiniteStateError",
+    "Observation",
     "RigidBody",
+    "Simulator",
+    "TensorController",
+    "World",
+    "WorldLoadError",
     "__version__",
+    "available_eyes",
+    "get_eye",
+    "get_world",
+    "law_from_config",
     "load_config",
+    "load_controller",
+    "load_world",
+    "make_law",
     "save_config",
+    "train",
 ]
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module 'hebbvision' has no attribute {name!r}")

@@ -131,7 +131,9 @@ def load_controller(path: str | os.PathLike, eye=None, device: str | torch.devic
             "(hebbvision.checkpoint.eye_from_checkpoint)"
         )
     cfg = config_from_dict(yaml.safe_load(meta["config"]))
-    ctrl = learned_controller(tensors["A"], tensors["B"], cfg, name=meta.get("kind", "learned"))
+    ctrl = learned_controller(
+        tensors["A"], tensors["B"], cfg, name=meta.get("kind", "learned"), y_offset=tensors.get("y_offset")
+    )
     ctrl.checkpoint_meta = meta
     return ctrl.to(device)
 

@@ -267,10 +267,10 @@ class BootstrapConfig:
     """Force episodes (learn N), in worlds of the random collection unless force_worlds = main."""
     duration: float = 0.2
     """T: how long each constant random command is applied, s (from rest)."""
-    torque_std: float = 2.0e-12
-    """sigma of each torque component, N m (default: ~1 rad/s after T for the default body)."""
-    force_std: float = 1.0e-6
-    """sigma of each force component, N (default: ~0.2 m/s after T for the default body)."""
+    torque_std: float = 4.0e-12
+    """sigma of each torque component, N m (default: ~1.8 rad/s after T for the default body)."""
+    force_std: float = 5.0e-6
+    """sigma of each force component, N (default: ~0.9 m/s after T, near a fly's top speed)."""
     force_worlds: Literal["collection", "main"] = "collection"
     """Where force episodes run: a random world collection (varied nearness; default) or the main world."""
     collection_size: int = 64
@@ -279,12 +279,17 @@ class BootstrapConfig:
     """Paper's shortcut (Remark 2): correlate the sensed velocities omega, v instead of tau, f."""
     remark3: bool = False
     """Paper's shortcut (Remark 3): N = s x M from the known directions (so not uncalibrated)."""
-    normalization: Literal["covariance", "inverse-covariance"] = "covariance"
-    """A = P M (Algorithm 1) or A = P^-1 M (whitened, as Censi & Murray's bilinear bootstrapping)."""
-    ridge: float = 1.0e-3
+    normalization: Literal["covariance", "inverse-covariance", "none"] = "inverse-covariance"
+    """A = P M (Algorithm 1), A = P^-1 M (whitened, as Censi & Murray's bilinear bootstrapping), or A = M."""
+    ridge: float = 1.0e-2
     """inverse-covariance: ridge added to P, relative to its mean variance."""
     decay: float = 1.0
     """Per-batch forgetting factor of the running means (1: plain means)."""
+    subrays: int | None = 1
+    """Sub-rays per ommatidium while learning (None: optics.subrays). K = 1 is 7x cheaper than the default
+    K = 7 and still blurs texture at the acceptance scale through the mip prefilter."""
+    centered: bool = True
+    """Centre the correlations on the mean image (M = E[a y_dot (y - ybar)]): removes a rank-one error."""
     calibration_samples: int = 2048
     """Learning samples kept to settle the sign and scale of the learned tensors."""
     heldout_states: int = 64
@@ -307,6 +312,7 @@ class BootstrapConfig:
             "calibration_samples", self.calibration_samples, self.calibration_samples >= 16, "at least 16"
         )
         require("heldout_states", self.heldout_states, self.heldout_states >= 1, "an integer >= 1")
+        require("subrays", self.subrays, self.subrays is None or self.subrays >= 1, "None or an integer >= 1")
         require("log_every", self.log_every, self.log_every >= 1, "an integer >= 1")
         require("checkpoint_every", self.checkpoint_every, self.checkpoint_every >= 1, "an integer >= 1")
 

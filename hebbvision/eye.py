@@ -279,10 +279,12 @@ def pinhole(width: int = 64, height: int = 48, fov_deg: float = 90.0) -> Eye:
     z = height / 2.0 - (rows + 0.5)
     d = np.stack([np.full(y.shape, f), y, z], axis=-1).reshape(-1, 3)
     index = np.arange(width * height).reshape(height, width)
-    pairs = np.concatenate([
-        np.stack([index[:, :-1].ravel(), index[:, 1:].ravel()], axis=1),
-        np.stack([index[:-1, :].ravel(), index[1:, :].ravel()], axis=1),
-    ])
+    pairs = np.concatenate(
+        [
+            np.stack([index[:, :-1].ravel(), index[:, 1:].ravel()], axis=1),
+            np.stack([index[:-1, :].ravel(), index[1:, :].ravel()], axis=1),
+        ]
+    )
     omega = _rectangle_solid_angle(f, y - 0.5, y + 0.5, z - 0.5, z + 0.5).ravel()
     return make_eye(f"pinhole{width}x{height}", d, neighbors=ops.symmetric_edges(pairs), solid_angles=omega)
 

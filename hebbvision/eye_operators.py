@@ -47,7 +47,7 @@ def fibonacci_sphere(n: int) -> np.ndarray:
 
 def edge_angles(directions: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """(E,) great-circle angle of each edge; `edges` is (2, E) or (E, 2) int indices."""
-    i, j = (edges if edges.shape[0] == 2 else edges.T)
+    i, j = edges if edges.shape[0] == 2 else edges.T
     a, b = directions[i], directions[j]
     # atan2 of |a×b| and a·b stays accurate for tiny and for near-antipodal angles, unlike arccos.
     return np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1))

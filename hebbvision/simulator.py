@@ -117,12 +117,23 @@ class Simulator:
         cfg = self.cfg
         if self.renderer is not None:
             self.renderer.close()
-        options = {} if cfg.render.workers is None or cfg.render.backend != "embree-mp" else {
-            "num_workers": cfg.render.workers}
+        options = (
+            {}
+            if cfg.render.workers is None or cfg.render.backend != "embree-mp"
+            else {"num_workers": cfg.render.workers}
+        )
         self.world = world
-        self.renderer = EyeRenderer(world, self.eye, cfg.optics.subrays, cfg.render.backend,
-                                    cfg.optics.subray_seed, self.device, self.dtype,
-                                    mipmap=cfg.optics.mipmap, **options)
+        self.renderer = EyeRenderer(
+            world,
+            self.eye,
+            cfg.optics.subrays,
+            cfg.render.backend,
+            cfg.optics.subray_seed,
+            self.device,
+            self.dtype,
+            mipmap=cfg.optics.mipmap,
+            **options,
+        )
         self.state = None
 
     # ---- poses ---------------------------------------------------------------------------------

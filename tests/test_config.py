@@ -5,7 +5,7 @@ import yaml
 
 from hebbvision.config import Config, ConfigError, load_config, save_config
 
-CONFIGS = ["configs/forest.yaml", "configs/smoke.yaml"]
+CONFIGS = ["configs/forest.yaml", "configs/house.yaml", "configs/smoke.yaml"]
 
 
 @pytest.mark.parametrize("path", CONFIGS)

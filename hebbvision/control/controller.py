@@ -45,6 +45,7 @@ class TensorController(nn.Module):
         order: str = "second",
         nearness_weighted: bool = False,
         name: str = "tensor",
+        y_offset: torch.Tensor | None = None,
     ):
         super().__init__()
         if order not in ("first", "second"):
@@ -52,6 +53,11 @@ class TensorController(nn.Module):
         self.A, self.B = tensor_a, tensor_b  # either may be None: that output is zero
         self.gains, self.order, self.nearness_weighted, self.name = gains, order, nearness_weighted, name
         self.n = (tensor_a or tensor_b).n
+        # subtracted from y where it enters bilinearly (the u index): a learned law's mean image, the
+        # photoreceptors' adaptation to mean luminance; zero for the known-geometry laws (S kills it)
+        self.register_buffer(
+            "y_offset", torch.zeros(self.n) if y_offset is None else y_offset.clone().float()
+        )
 
     def error_signal(self, y: torch.Tensor, y_dot: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
         """(B, n) e = k_p (g - y) - k_d y_dot."""
@@ -69,6 +75,7 @@ class TensorController(nn.Module):
         g = g.expand_as(y)
         e = self.error_signal(y, y_dot, g)
         zeros = torch.zeros(y.shape[0], 3, dtype=y.dtype, device=y.device)
+        y = y - self.y_offset.to(y)
         a = self.gains.scale_a * self.A(y, e) if self.A is not None else zeros
         if self.B is None:
             b = zeros
@@ -82,6 +89,7 @@ class TensorController(nn.Module):
         """(B, n) -> the bilinear estimators (B, 3) omega_hat = <(Sy) y_dot>, v_hat = <(grad y) y_dot>
         of this controller's tensors (for the known-geometry tensors; for learned ones, their analog)."""
         zeros = torch.zeros(y.shape[0], 3, dtype=y.dtype, device=y.device)
+        y = y - self.y_offset.to(y)
         w = self.A(y, y_dot) if self.A is not None else zeros
         v = self.B(y, y_dot) if self.B is not None else zeros
         return w, v

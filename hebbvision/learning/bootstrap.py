@@ -111,7 +111,13 @@ def cross_with_directions(m: torch.Tensor, directions: torch.Tensor) -> torch.Te
     return torch.linalg.cross(s, m.transpose(1, 2)).transpose(1, 2)
 
 
-def learned_controller(a_tensor: torch.Tensor, b_tensor: torch.Tensor, cfg, name: str = "bootstrapped"):
+def learned_controller(
+    a_tensor: torch.Tensor,
+    b_tensor: torch.Tensor,
+    cfg,
+    name: str = "bootstrapped",
+    y_offset: torch.Tensor | None = None,
+):
     """The tensor controller with learned, calibrated tensors (n, 3, n) and the config's gains.
 
     Calibrated tensors estimate velocities in physical units, so the body scales are ||I|| and m
@@ -123,7 +129,12 @@ def learned_controller(a_tensor: torch.Tensor, b_tensor: torch.Tensor, cfg, name
     second = d.order == "second"
     gains = Gains(c.k_p, c.k_d if second else 0.0, inertia_norm if second else 1.0, d.mass if second else 1.0)
     return TensorController(
-        DenseTensor(a_tensor.float()), DenseTensor(b_tensor.float()), gains, d.order, name=name
+        DenseTensor(a_tensor.float()),
+        DenseTensor(b_tensor.float()),
+        gains,
+        d.order,
+        name=name,
+        y_offset=y_offset,
     )
 
 
@@ -222,17 +233,28 @@ class Bootstrapper:
         acc = acc or self.acc
         res = reservoirs or self.reservoirs
         b = self.cfg.bootstrap
-        a_raw, b_raw = acc.tensors(b.normalization, b.ridge)
+        a_raw, b_raw = acc.tensors(b.normalization, b.ridge, b.centered)
         if b.remark3:
-            p = acc.P()
-            b_raw = cross_with_directions(acc.M(), self.sim.eye.directions) @ p
-        c_a = calibration_factor(DenseTensor(a_raw), res["torque"]) if res["torque"].filled() else 1.0
-        c_b = calibration_factor(DenseTensor(b_raw), res["force"]) if res["force"].filled() else 1.0
-        return {"A_raw": a_raw, "B_raw": b_raw, "c_a": c_a, "c_b": c_b, "A": c_a * a_raw, "B": c_b * b_raw}
+            q = acc.normalizer(b.normalization, b.ridge)
+            b_raw = cross_with_directions(acc.M(b.centered), self.sim.eye.directions)
+            b_raw = b_raw if q is None else b_raw @ q
+        y_offset = acc.mean_image().float() if b.centered else None
+        torque, force = res["torque"], res["force"]
+        c_a = calibration_factor(DenseTensor(a_raw), torque, y_offset) if torque.filled() else 1.0
+        c_b = calibration_factor(DenseTensor(b_raw), force, y_offset) if force.filled() else 1.0
+        return {
+            "A_raw": a_raw,
+            "B_raw": b_raw,
+            "c_a": c_a,
+            "c_b": c_b,
+            "A": c_a * a_raw,
+            "B": c_b * b_raw,
+            "y_offset": y_offset,
+        }
 
     def controller(self, tensors=None):
         t = tensors or self.tensors()
-        return learned_controller(t["A"], t["B"], self.cfg)
+        return learned_controller(t["A"], t["B"], self.cfg, y_offset=t["y_offset"])
 
     def cosines(self, heldout: HeldOut, controller) -> tuple[float, float]:
         """Mean cosine of the learned law's (tau, f) to the known-geometry PD law's on held-out states."""

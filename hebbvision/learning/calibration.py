@@ -89,11 +89,13 @@ class Reservoir:
         self._keep(state["keys"], state["y"], state["y_dot"], state["velocity"])
 
 
-def calibration_factor(tensor, reservoir: Reservoir) -> float:
-    """The least-squares factor c with c * tensor(y, y_dot) ~ velocity over the reservoir (see module)."""
+def calibration_factor(tensor, reservoir: Reservoir, y_offset: torch.Tensor | None = None) -> float:
+    """The least-squares factor c with c * tensor(y - y_offset, y_dot) ~ velocity over the reservoir
+    (see module)."""
     if reservoir.filled() == 0:
         raise RuntimeError("no learning samples to calibrate on: run some episodes first")
     dtype = tensor.dense().dtype
-    estimate = tensor(reservoir.y.to(dtype), reservoir.y_dot.to(dtype))
+    y = reservoir.y.to(dtype) - (0 if y_offset is None else y_offset.to(dtype))
+    estimate = tensor(y, reservoir.y_dot.to(dtype))
     v = reservoir.velocity.to(estimate.dtype)
     return float((estimate * v).sum() / (estimate * estimate).sum().clamp(min=1e-300))

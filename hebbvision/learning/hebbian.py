@@ -32,6 +32,9 @@ class HebbianAccumulator(nn.Module):
         self.register_buffer("y_sum", torch.zeros(n, dtype=f64))
         self.register_buffer("yy_sum", torch.zeros(n, n, dtype=f64))
         self.register_buffer("y_weight", torch.zeros((), dtype=f64))
+        # first moments of a^k y_dot^u, to centre M on the image mean (see ``M``)
+        self.register_buffer("My_sum", torch.zeros(n, 3, dtype=f64))
+        self.register_buffer("Ny_sum", torch.zeros(n, 3, dtype=f64))
 
     @staticmethod
     def correlation(command: torch.Tensor, y_dot: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -65,22 +68,39 @@ class HebbianAccumulator(nn.Module):
         count = torch.tensor(float(y.shape[0]), dtype=torch.float64)
         if torque is not None:
             fold(self.M_sum, self.correlation(torque, y_dot, y))
+            fold(self.My_sum, y_dot.T @ torque)
             fold(self.M_weight, count)
         if force is not None:
             fold(self.N_sum, self.correlation(force, y_dot, y))
+            fold(self.Ny_sum, y_dot.T @ force)
             fold(self.N_weight, count)
         fold(self.y_sum, y.sum(0))
         fold(self.yy_sum, y.T @ y)
         fold(self.y_weight, count)
 
     # ---- the means ---------------------------------------------------------------------------------
-    def M(self) -> torch.Tensor:
-        """(n, 3, n) float64 running mean of a^k y_dot^u y_s."""
-        return self.M_sum / self.M_weight.clamp(min=1e-300)
+    def M(self, centered: bool = True) -> torch.Tensor:
+        """(n, 3, n) float64 running mean of a^k y_dot^u y_s; ``centered``: of a^k y_dot^u (y_s - ybar_s).
 
-    def N(self) -> torch.Tensor:
-        """(n, 3, n) float64 running mean of b^k y_dot^u y_s."""
-        return self.N_sum / self.N_weight.clamp(min=1e-300)
+        Why centre: E[a y_dot] is zero in expectation, but its estimate is not, and multiplied by the
+        large mean image (~0.5) it is a rank-one error as big as the signal; the centred correlation
+        (a covariance) removes it at no cost.
+        """
+        m = self.M_sum / self.M_weight.clamp(min=1e-300)
+        if centered:
+            m = m - torch.einsum(
+                "uk,s->uks", self.My_sum / self.M_weight.clamp(min=1e-300), self.mean_image()
+            )
+        return m
+
+    def N(self, centered: bool = True) -> torch.Tensor:
+        """(n, 3, n) float64 running mean of b^k y_dot^u y_s (centred as ``M``)."""
+        m = self.N_sum / self.N_weight.clamp(min=1e-300)
+        if centered:
+            m = m - torch.einsum(
+                "uk,s->uks", self.Ny_sum / self.N_weight.clamp(min=1e-300), self.mean_image()
+            )
+        return m
 
     def P(self) -> torch.Tensor:
         """(n, n) float64 covariance of the image."""
@@ -91,21 +111,26 @@ class HebbianAccumulator(nn.Module):
     def mean_image(self) -> torch.Tensor:
         return self.y_sum / self.y_weight.clamp(min=1e-300)
 
-    def tensors(
-        self, normalization: str = "covariance", ridge: float = 1e-3
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Step 5 of Algorithm 1: (A, B) (n, 3, n) float64, A^{uk}_v = sum_s P_vs M^{uk}_s.
-
-        ``normalization="inverse-covariance"``: P^-1 instead of P (regularized by ``ridge`` times the
-        mean variance), the whitening of Censi & Murray's bilinear bootstrapping.
-        """
+    def normalizer(self, normalization: str = "covariance", ridge: float = 1e-3) -> torch.Tensor | None:
+        """(n, n) matrix of step 5: P (Algorithm 1), P^-1 regularized by ``ridge`` times the mean variance
+        (the whitening of Censi & Murray's bilinear bootstrapping), or None (``"none"``: A = M)."""
+        if normalization == "none":
+            return None
         p = self.P()
         if normalization == "inverse-covariance":
             reg = ridge * p.diagonal().mean().clamp(min=1e-12)
-            p = torch.linalg.inv(p + reg * torch.eye(self.n, dtype=p.dtype, device=p.device))
-        elif normalization != "covariance":
-            raise ValueError(f"normalization = {normalization!r}: covariance or inverse-covariance")
-        return self.M() @ p, self.N() @ p  # P symmetric: sum_s M[u, k, s] P[s, v]
+            return torch.linalg.inv(p + reg * torch.eye(self.n, dtype=p.dtype, device=p.device))
+        if normalization != "covariance":
+            raise ValueError(f"normalization = {normalization!r}: covariance, inverse-covariance or none")
+        return p
+
+    def tensors(
+        self, normalization: str = "covariance", ridge: float = 1e-3, centered: bool = True
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Step 5 of Algorithm 1: (A, B) (n, 3, n) float64, A^{uk}_v = sum_s Q_vs M^{uk}_s (Q: normalizer)."""
+        q = self.normalizer(normalization, ridge)
+        m, nn = self.M(centered), self.N(centered)
+        return (m, nn) if q is None else (m @ q, nn @ q)  # Q symmetric: sum_s M[u, k, s] Q[s, v]
 
     def reduced(self) -> HebbianAccumulator:
         """A copy whose sums are summed over the processes of torch.distributed (a plain copy when not

@@ -33,6 +33,15 @@ def _distributed() -> tuple[int, int]:
     return 0, 1
 
 
+def learning_config(cfg):
+    """The config the learning simulator runs with: optics.subrays replaced by bootstrap.subrays."""
+    import dataclasses
+
+    if cfg.bootstrap.subrays is None or cfg.bootstrap.subrays == cfg.optics.subrays:
+        return cfg
+    return dataclasses.replace(cfg, optics=dataclasses.replace(cfg.optics, subrays=cfg.bootstrap.subrays))
+
+
 def _sum_over_ranks(value: int) -> int:
     import torch.distributed as dist
 
@@ -59,6 +68,8 @@ def _checkpoint(
 ) -> None:
     cfg = boot.cfg
     data = {"A": tensors["A"].float(), "B": tensors["B"].float(), "P": acc.P().float()}
+    if tensors["y_offset"] is not None:
+        data["y_offset"] = tensors["y_offset"].float()
     data.update({f"acc.{k}": v for k, v in acc.state_dict().items()})
     for kind, res in (reservoirs or boot.reservoirs).items():
         data.update({f"reservoir.{kind}.{k}": v for k, v in res.state().items()})
@@ -137,7 +148,7 @@ def train(
 
     out = Path(out)
     rank, world_size = _distributed()
-    sim = Simulator(cfg)
+    sim = Simulator(learning_config(cfg))
     boot = Bootstrapper(cfg, sim, rank, world_size)
     seconds_before = _resume(Path(resume), boot) if resume else 0.0
     heldout = HeldOut.sample(sim, cfg.bootstrap.heldout_states, cfg.run.seed)

@@ -23,8 +23,11 @@ def build_scene(vertices: np.ndarray, faces: np.ndarray, *, robust: bool = False
     from embreex.mesh_construction import TriangleMesh
 
     scene = rtcore_scene.EmbreeScene(robust=robust)
-    TriangleMesh(scene=scene, vertices=np.ascontiguousarray(vertices, dtype=np.float32),
-                 indices=np.ascontiguousarray(faces, dtype=np.int32))
+    TriangleMesh(
+        scene=scene,
+        vertices=np.ascontiguousarray(vertices, dtype=np.float32),
+        indices=np.ascontiguousarray(faces, dtype=np.int32),
+    )
     # embreex commits (builds the BVH) lazily on the first run; do it now so timing and forking see a
     # finished scene, and a degenerate mesh fails here rather than in the first frame
     scene.run(np.zeros((1, 3), np.float32), np.ones((1, 3), np.float32))
@@ -50,16 +53,23 @@ def write_hits(result: dict, t_out: np.ndarray, face_out: np.ndarray, bary_out: 
     np.bitwise_and(bary_bits, keep[:, None], out=bary_bits)
 
 
-def cast_into(scene, origins: np.ndarray, directions: np.ndarray, t_out: np.ndarray,
-              face_out: np.ndarray, bary_out: np.ndarray) -> None:
+def cast_into(
+    scene,
+    origins: np.ndarray,
+    directions: np.ndarray,
+    t_out: np.ndarray,
+    face_out: np.ndarray,
+    bary_out: np.ndarray,
+) -> None:
     """(r, 3), (r, 3) float32 C-contiguous rays through `scene` → the (r,) output slices, in place."""
     write_hits(scene.run(origins, directions, output=1), t_out, face_out, bary_out)
 
 
 def hits_from_numpy(t: np.ndarray, face: np.ndarray, bary: np.ndarray, device: torch.device) -> Hits:
     """t (R,) f32, face (R,) i64, bary (R, 2) f32 numpy → `Hits` on `device`, sharing memory on the CPU."""
-    return Hits(torch.from_numpy(t).to(device), torch.from_numpy(face).to(device),
-                torch.from_numpy(bary).to(device))
+    return Hits(
+        torch.from_numpy(t).to(device), torch.from_numpy(face).to(device), torch.from_numpy(bary).to(device)
+    )
 
 
 class EmbreeRayCaster(RayCasterBase):
@@ -70,8 +80,9 @@ class EmbreeRayCaster(RayCasterBase):
     one 2.5M-ray call spends ~15 % over raw `scene.run` on page faults and memory traffic, chunks ~2 %.
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, robust: bool = False,
-                 chunk_rays: int = 32768):
+    def __init__(
+        self, vertices: np.ndarray, faces: np.ndarray, *, robust: bool = False, chunk_rays: int = 32768
+    ):
         self.chunk_rays = chunk_rays
         self._scratch = None  # ray arrays for render_views, made on its first call
         self.scene = build_scene(vertices, faces, robust=robust)

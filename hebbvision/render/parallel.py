@@ -38,8 +38,13 @@ from .views import EyeRays, Scratch, ViewArrays, render_bodies
 __all__ = ["ParallelEmbreeRayCaster"]
 
 # ray buffer layout per ray, int64 first so every field stays aligned whatever the capacity
-_RAY_FIELDS = (("face", np.int64, ()), ("origins", np.float32, (3,)), ("directions", np.float32, (3,)),
-               ("t", np.float32, ()), ("bary", np.float32, (2,)))
+_RAY_FIELDS = (
+    ("face", np.int64, ()),
+    ("origins", np.float32, (3,)),
+    ("directions", np.float32, (3,)),
+    ("t", np.float32, ()),
+    ("bary", np.float32, (2,)),
+)
 _RAY_BYTES = sum(np.dtype(dt).itemsize * math.prod(tail) for _, dt, tail in _RAY_FIELDS)
 
 
@@ -55,8 +60,10 @@ def _ray_views(buf: memoryview, capacity: int) -> dict[str, np.ndarray]:
 def _view_arrays(buf: memoryview, bodies: int, n: int) -> tuple[np.ndarray, ViewArrays]:
     """(B, 12) float32 poses and the ViewArrays (B, n) of one shared view block."""
     poses = np.ndarray((bodies, 12), np.float32, buffer=buf)
-    views = [np.ndarray((bodies, n), np.float32, buffer=buf, offset=poses.nbytes + 4 * bodies * n * i)
-             for i in range(3)]
+    views = [
+        np.ndarray((bodies, n), np.float32, buffer=buf, offset=poses.nbytes + 4 * bodies * n * i)
+        for i in range(3)
+    ]
     return poses, ViewArrays(*views)
 
 
@@ -92,13 +99,27 @@ def _run_chunks(scene, views: dict[str, np.ndarray], n_rays: int, chunk: int, co
         lo, hi = k * chunk, min((k + 1) * chunk, n_rays)
         if lo >= n_rays:
             return done
-        cast_into(scene, views["origins"][lo:hi], views["directions"][lo:hi],
-                  views["t"][lo:hi], views["face"][lo:hi], views["bary"][lo:hi])
+        cast_into(
+            scene,
+            views["origins"][lo:hi],
+            views["directions"][lo:hi],
+            views["t"][lo:hi],
+            views["face"][lo:hi],
+            views["bary"][lo:hi],
+        )
         done += hi - lo
 
 
-def _render_chunks(scene, eye: EyeRays, poses: np.ndarray, out: ViewArrays, chunk: int, counter,
-                   nearness: bool, scratch: Scratch) -> int:
+def _render_chunks(
+    scene,
+    eye: EyeRays,
+    poses: np.ndarray,
+    out: ViewArrays,
+    chunk: int,
+    counter,
+    nearness: bool,
+    scratch: Scratch,
+) -> int:
     """Render chunks of ``chunk`` bodies of the shared view block until the counter passes the end."""
     done, bodies = 0, len(poses)
     while True:
@@ -170,8 +191,15 @@ def _worker_main(conn, mesh_name: str, n_vertices: int, n_faces: int, counter, r
 class _Pool:
     """The worker processes, their pipes and the shared ray block; knows nothing of the caster."""
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, n_workers: int, start_method: str,
-                 timeout: float, robust: bool):
+    def __init__(
+        self,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        n_workers: int,
+        start_method: str,
+        timeout: float,
+        robust: bool,
+    ):
         ctx = mp.get_context(start_method)
         self.timeout = timeout
         self.counter = ctx.Value("q", 0)
@@ -183,8 +211,12 @@ class _Pool:
             _fill_mesh(mesh.buf, vertices, faces)
             for _ in range(n_workers):
                 here, there = ctx.Pipe()
-                p = ctx.Process(target=_worker_main, daemon=True, name="hebbvision-embree-worker",
-                                args=(there, mesh.name, len(vertices), len(faces), self.counter, robust))
+                p = ctx.Process(
+                    target=_worker_main,
+                    daemon=True,
+                    name="hebbvision-embree-worker",
+                    args=(there, mesh.name, len(vertices), len(faces), self.counter, robust),
+                )
                 p.start()
                 there.close()
                 self.procs.append(p)
@@ -251,8 +283,9 @@ class _Pool:
             left = max(0.0, deadline - time.monotonic())
             ready = connection.wait([*pending.values(), *sentinels], timeout=left)
             if not ready:
-                raise TimeoutError(f"embree-mp: workers {sorted(pending)} gave no {expected!r} within "
-                                   f"{self.timeout:.0f} s")
+                raise TimeoutError(
+                    f"embree-mp: workers {sorted(pending)} gave no {expected!r} within {self.timeout:.0f} s"
+                )
             for obj in ready:
                 i = sentinels.get(obj)
                 if i is not None and i in pending and not pending[i].poll():
@@ -309,9 +342,18 @@ class ParallelEmbreeRayCaster(RayCasterBase):
     where the round trip to the workers would cost more than it saves.
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, num_workers: int | None = None,
-                 start_method: str = "fork", timeout: float = 120.0, chunk_rays: int = 8192,
-                 min_parallel_rays: int = 32768, robust: bool = False):
+    def __init__(
+        self,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        *,
+        num_workers: int | None = None,
+        start_method: str = "fork",
+        timeout: float = 120.0,
+        chunk_rays: int = 8192,
+        min_parallel_rays: int = 32768,
+        robust: bool = False,
+    ):
         if num_workers is None:
             num_workers = max(0, len(os.sched_getaffinity(0)) - 1)
         self.num_workers, self.start_method, self.timeout = num_workers, start_method, timeout
@@ -325,8 +367,9 @@ class ParallelEmbreeRayCaster(RayCasterBase):
 
     def _ensure_pool(self) -> _Pool:
         if self._pool is None:
-            self._pool = _Pool(self._vertices, self._faces, self.num_workers, self.start_method,
-                               self.timeout, self.robust)
+            self._pool = _Pool(
+                self._vertices, self._faces, self.num_workers, self.start_method, self.timeout, self.robust
+            )
             # runs pool.close on close(), on garbage collection and at interpreter exit, whichever first
             self._finalizer = weakref.finalize(self, self._pool.close)
         return self._pool

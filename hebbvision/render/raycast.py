@@ -78,8 +78,10 @@ class RayCasterBase:
     def cast(self, origins: torch.Tensor, directions: torch.Tensor) -> Hits:
         """(..., 3), (..., 3) float32 world-frame rays → `Hits` (...,) on the same device."""
         if origins.shape != directions.shape or origins.shape[-1:] != (3,):
-            raise ValueError(f"origins {tuple(origins.shape)} and directions {tuple(directions.shape)}"
-                             " must both be (..., 3)")
+            raise ValueError(
+                f"origins {tuple(origins.shape)} and directions {tuple(directions.shape)}"
+                " must both be (..., 3)"
+            )
         lead = tuple(origins.shape[:-1])
         if origins.numel() == 0:
             return Hits.empty(lead, origins.device)
@@ -108,8 +110,11 @@ Factory = Callable[..., RayCaster]
 _REGISTRY: dict[str, tuple[Factory, str | None]] = {}
 # imported on first use so that `import hebbvision.render.raycast` stays light and optional backends
 # (warp) cost nothing until asked for
-_BUILTIN_MODULES = ("hebbvision.render.embree_backend", "hebbvision.render.parallel",
-                    "hebbvision.render.warp_backend")
+_BUILTIN_MODULES = (
+    "hebbvision.render.embree_backend",
+    "hebbvision.render.parallel",
+    "hebbvision.render.warp_backend",
+)
 
 
 def register_raycaster(name: str, *, requires: str | None = None) -> Callable[[Factory], Factory]:
@@ -133,8 +138,9 @@ def _load_builtins() -> None:
 def available_raycasters() -> list[str]:
     """Names of registered backends whose dependencies are importable here, sorted."""
     _load_builtins()
-    return sorted(n for n, (_, req) in _REGISTRY.items()
-                  if req is None or importlib.util.find_spec(req) is not None)
+    return sorted(
+        n for n, (_, req) in _REGISTRY.items() if req is None or importlib.util.find_spec(req) is not None
+    )
 
 
 def make_raycaster(name: str, vertices: np.ndarray, faces: np.ndarray, **options) -> RayCaster:
@@ -184,8 +190,14 @@ class TrimeshRayCaster(RayCasterBase):
 
         o = origins.detach().cpu().double().numpy()
         d = directions.detach().cpu().double().numpy()
-        tri, ray, loc = ray_triangle_id(self._mesh.triangles, o, d, triangles_normal=self._mesh.face_normals,
-                                        tree=self._tree, multiple_hits=True)
+        tri, ray, loc = ray_triangle_id(
+            self._mesh.triangles,
+            o,
+            d,
+            triangles_normal=self._mesh.face_normals,
+            tree=self._tree,
+            multiple_hits=True,
+        )
         t = np.einsum("ij,ij->i", loc - o[ray], d[ray]) / np.einsum("ij,ij->i", d[ray], d[ray])
         first = np.lexsort((t, ray))  # sorted by ray, then by t: the nearest hit leads each ray's run
         first = first[np.r_[True, ray[first][1:] != ray[first][:-1]]] if len(first) else first
@@ -207,8 +219,12 @@ class BruteForceRayCaster(RayCasterBase):
 
     def _cast_flat(self, origins: torch.Tensor, directions: torch.Tensor) -> Hits:
         dev = origins.device
-        parts = [self._cast_chunk(o, d) for o, d in zip(origins.cpu().double().split(self._chunk),
-                                                         directions.cpu().double().split(self._chunk))]
+        parts = [
+            self._cast_chunk(o, d)
+            for o, d in zip(
+                origins.cpu().double().split(self._chunk), directions.cpu().double().split(self._chunk)
+            )
+        ]
         t, face, bary = (torch.cat(x) for x in zip(*parts))
         return Hits(t.float().to(dev), face.to(dev), bary.float().to(dev))
 
@@ -230,8 +246,9 @@ class BruteForceRayCaster(RayCasterBase):
         return t_min, torch.where(hit, face, -1), torch.where(hit[:, None], bary, 0.0)
 
 
-def _hits_from_arrays(n: int, ray: np.ndarray, tri: np.ndarray, t: np.ndarray, uv: np.ndarray,
-                      device: torch.device) -> Hits:
+def _hits_from_arrays(
+    n: int, ray: np.ndarray, tri: np.ndarray, t: np.ndarray, uv: np.ndarray, device: torch.device
+) -> Hits:
     """(n,) `Hits` from sparse hit lists: ray index (h,), face (h,), t (h,), uv (h, 2); the rest miss."""
     out = Hits.empty((n,))
     idx = torch.from_numpy(ray).long()

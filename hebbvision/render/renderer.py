@@ -51,9 +51,19 @@ class EyeRenderer:
     Results are ``dtype`` tensors on ``device``; the ray caster may run elsewhere (Embree on the CPU).
     """
 
-    def __init__(self, world, eye, subrays: int = 1, backend: str = "embree", seed: int = 0,
-                 device="cpu", dtype=torch.float32, mipmap: bool = True, shader: str = "auto",
-                 **backend_options):
+    def __init__(
+        self,
+        world,
+        eye,
+        subrays: int = 1,
+        backend: str = "embree",
+        seed: int = 0,
+        device="cpu",
+        dtype=torch.float32,
+        mipmap: bool = True,
+        shader: str = "auto",
+        **backend_options,
+    ):
         self.world, self.eye = world, eye
         self.device, self.dtype = torch.device(device), dtype
         self.caster = make_raycaster(backend, world.vertices, world.faces, **backend_options)
@@ -62,8 +72,10 @@ class EyeRenderer:
         if shader not in ("auto", "torch", "fused"):
             raise ValueError(f"shader = {shader!r}: choose auto, torch or fused")
         if shader == "fused" and not fusable:
-            raise ValueError(f"shader = 'fused' needs a CPU ray caster with render_views (embree, "
-                             f"embree-mp); backend {backend!r} on {self.device} has none: use shader='torch'")
+            raise ValueError(
+                f"shader = 'fused' needs a CPU ray caster with render_views (embree, "
+                f"embree-mp); backend {backend!r} on {self.device} has none: use shader='torch'"
+            )
         self.fused = fusable and shader != "torch"
         rays, weights = acceptance_subrays(eye, subrays, seed)
         self.subray_directions = rays.to(self.device, dtype)  # (n, K, 3) body frame
@@ -81,12 +93,18 @@ class EyeRenderer:
 
     def _make_eye_rays(self) -> EyeRays:
         """The body-frame geometry and shading tables the fused path gives the ray caster once."""
+
         def np32(x):
             return None if x is None else np.ascontiguousarray(x.detach().cpu().numpy(), np.float32)
 
         fp = None if self.footprint is None else self.footprint[:, 0]
-        return EyeRays(np32(self.subray_directions), np32(self.subray_weights), np32(fp), np32(self.axes),
-                       self.shader.tables())
+        return EyeRays(
+            np32(self.subray_directions),
+            np32(self.subray_weights),
+            np32(fp),
+            np32(self.axes),
+            self.shader.tables(),
+        )
 
     @property
     def n(self) -> int:

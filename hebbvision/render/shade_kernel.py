@@ -79,13 +79,15 @@ def quad_atlas(atlas: np.ndarray) -> np.ndarray:
     """(AH, AW) -> (AH·AW, 4) float32: texel j = (row, col) with its right, lower and lower-right
     neighbours (zeros past the edge, never read: every level rect is padded by a wrapped texel)."""
     a = np.pad(atlas, ((0, 1), (0, 1)))
-    return np.ascontiguousarray(np.stack([a[:-1, :-1], a[:-1, 1:], a[1:, :-1], a[1:, 1:]], -1).reshape(-1, 4),
-                                np.float32)
+    return np.ascontiguousarray(
+        np.stack([a[:-1, :-1], a[:-1, 1:], a[1:, :-1], a[1:, 1:]], -1).reshape(-1, 4), np.float32
+    )
 
 
 @intrinsic
 def _bits(typingctx, x):
     """The int32 bit pattern of a float32."""
+
     def codegen(context, builder, signature, args):
         return builder.bitcast(args[0], context.get_value_type(types.int32))
 
@@ -95,6 +97,7 @@ def _bits(typingctx, x):
 @intrinsic
 def _float(typingctx, i):
     """The float32 with an int32 bit pattern."""
+
     def codegen(context, builder, signature, args):
         return builder.bitcast(args[0], context.get_value_type(types.float32))
 
@@ -160,8 +163,9 @@ def shade_reduce(prim, tfar, u, v, dirs, footprint, weights, rows, quad, stride,
                         top = rows[f, 13]
                         level = _F0
                         if mipmap:
-                            cos = abs(rows[f, 9] * dirs[r, 0] + rows[f, 10] * dirs[r, 1]
-                                      + rows[f, 11] * dirs[r, 2])
+                            cos = abs(
+                                rows[f, 9] * dirs[r, 0] + rows[f, 10] * dirs[r, 1] + rows[f, 11] * dirs[r, 2]
+                            )
                             texels = min(tfar[r], _FMAXT) * fp / max(cos, _FMINCOS) * rows[f, 12]
                             level = min(fast_log2(max(texels, _F1)), top)
                         low = int(level)  # level >= 0
@@ -171,8 +175,9 @@ def shade_reduce(prim, tfar, u, v, dirs, footprint, weights, rows, quad, stride,
                         sample = _lerp2(quad[j, 0], quad[j, 1], quad[j, 2], quad[j, 3], fx, fy)
                         if frac > _F0:  # trilinear: mix in the next level (the top repeats itself)
                             q = base + min(low + 1, int(top))
-                            j, fx, fy = _texel(rects[q, 0], rects[q, 1], rects[q, 2], rects[q, 3], tu, tv,
-                                               stride)
+                            j, fx, fy = _texel(
+                                rects[q, 0], rects[q, 1], rects[q, 2], rects[q, 3], tu, tv, stride
+                            )
                             hi = _lerp2(quad[j, 0], quad[j, 1], quad[j, 2], quad[j, 3], fx, fy)
                             sample += frac * (hi - sample)
                         lum *= sample
@@ -181,9 +186,15 @@ def shade_reduce(prim, tfar, u, v, dirs, footprint, weights, rows, quad, stride,
             out[g, i] = acc
 
 
-def shade_hits(tables: ShadingTables, face: np.ndarray, bary: np.ndarray, t: np.ndarray,
-               directions: np.ndarray | None = None, footprint: np.ndarray | None = None,
-               out: np.ndarray | None = None) -> np.ndarray:
+def shade_hits(
+    tables: ShadingTables,
+    face: np.ndarray,
+    bary: np.ndarray,
+    t: np.ndarray,
+    directions: np.ndarray | None = None,
+    footprint: np.ndarray | None = None,
+    out: np.ndarray | None = None,
+) -> np.ndarray:
     """(R,) int face (-1 miss), (R, 2) bary, (R,) t, optional (R, 3) directions and (R,) footprint
     (radians; both given -> mipmapped) -> (R,) float32 luminance, written into ``out`` if given."""
     n = face.shape[0]
@@ -196,7 +207,20 @@ def shade_hits(tables: ShadingTables, face: np.ndarray, bary: np.ndarray, t: np.
         directions, footprint = np.zeros((1, 3), np.float32), np.zeros(n, np.float32)
     bary = f32(bary)
     # each hit its own group of one sub-ray of weight 1 (n = R, K = 1)
-    shade_reduce(np.ascontiguousarray(face, np.int64), f32(t), bary[:, 0].copy(), bary[:, 1].copy(),
-                 directions, footprint, np.ones((n, 1), np.float32), tables.rows, tables.quad,
-                 tables.atlas.shape[1], tables.rects, np.float32(tables.sky), mipmap, out.reshape(1, n))
+    shade_reduce(
+        np.ascontiguousarray(face, np.int64),
+        f32(t),
+        bary[:, 0].copy(),
+        bary[:, 1].copy(),
+        directions,
+        footprint,
+        np.ones((n, 1), np.float32),
+        tables.rows,
+        tables.quad,
+        tables.atlas.shape[1],
+        tables.rects,
+        np.float32(tables.sky),
+        mipmap,
+        out.reshape(1, n),
+    )
     return out

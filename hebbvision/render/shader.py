@@ -95,8 +95,9 @@ class LuminanceShader:
             textured=self.textured,
         )
 
-    def __call__(self, hits: Hits, directions: torch.Tensor | None = None,
-                 footprint: torch.Tensor | None = None) -> torch.Tensor:
+    def __call__(
+        self, hits: Hits, directions: torch.Tensor | None = None, footprint: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Hits (...,) -> (...,) luminance in [0, 1] (``dtype``, on ``device``).
 
         directions: (..., 3) unit ray directions and footprint: (...,) or broadcastable angular
@@ -117,9 +118,12 @@ class LuminanceShader:
             if footprint is None or directions is None:
                 sample = self._sample(t, torch.zeros_like(t), uv)
             else:
-                level = self._level(hits.t.to(self.device, self.dtype).reshape(-1), rows,
-                                    directions.to(self.device, self.dtype).reshape(-1, 3),
-                                    footprint.to(self.device, self.dtype).expand(shape).reshape(-1))
+                level = self._level(
+                    hits.t.to(self.device, self.dtype).reshape(-1),
+                    rows,
+                    directions.to(self.device, self.dtype).reshape(-1, 3),
+                    footprint.to(self.device, self.dtype).expand(shape).reshape(-1),
+                )
                 low = torch.floor(level)
                 frac = level - low
                 low = low.long()
@@ -138,16 +142,16 @@ class LuminanceShader:
         return torch.minimum(_fast_log2(texels.clamp(min=1.0)), rows[_TOP])
 
     def _sample(self, tex: torch.Tensor, level: torch.Tensor, uv: tuple) -> torch.Tensor:
-        """(R,) bilinear wrap-around lookup at tile uv; texel (row, col) centred at ((col+.5)/W, (row+.5)/H).
-        """
+        """(R,) bilinear wrap-around lookup at tile uv; texel (row, col) centred at ((c+.5)/W, (r+.5)/H)."""
         rect = self.rects.index_select(0, tex * self.levels + level)  # (R, 4)
         frac = torch.frac(torch.stack(uv, -1))  # uv >= 0 (tile-local), so frac is the wrap into [0, 1)
         # atlas pixel coordinate (pixel i centred at i) x = x0 + 1 + u W - 1/2, normalized for
         # grid_sample (align_corners=False) as (2 x + 1) / AW - 1
         size = torch.tensor(self.atlas.shape[-1:-3:-1], dtype=frac.dtype, device=frac.device)  # (AW, AH)
         grid = (2.0 * torch.addcmul(rect[:, :2], frac, rect[:, 2:])) / size - 1.0
-        out = F.grid_sample(self.atlas, grid[None, None], mode="bilinear", padding_mode="border",
-                            align_corners=False)
+        out = F.grid_sample(
+            self.atlas, grid[None, None], mode="bilinear", padding_mode="border", align_corners=False
+        )
         return out.reshape(-1)
 
 
@@ -193,7 +197,7 @@ def _build_atlas(textures) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
             atlas[y0 : y0 + h + 2, x0 : x0 + w + 2] = padded
             rects[k, lvl] = torch.tensor([x0, y0, w, h], dtype=torch.float64)
             x0 += w + 2
-        rects[k, len(pyramid):] = rects[k, len(pyramid) - 1]
+        rects[k, len(pyramid) :] = rects[k, len(pyramid) - 1]
         y0 += strip_h[k]
     tops = torch.tensor([len(p) - 1 for p in pyramids], dtype=torch.float64)
     return atlas, rects, tops

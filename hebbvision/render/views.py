@@ -85,6 +85,7 @@ def pose_rows(rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
 @intrinsic
 def _fma(typingctx, a, b, c):
     """float32 a·b + c with one rounding (LLVM's fma)."""
+
     def codegen(context, builder, signature, args):
         return builder.fma(*args)
 
@@ -149,12 +150,34 @@ def shade_reduce(eye: EyeRays, hits: dict, dirs: np.ndarray, b0: int, y: np.ndar
     mipmap = eye.footprint is not None
     footprint = eye.footprint if mipmap else np.zeros(1, np.float32)
     bodies = len(hits["primID"]) // (eye.n * eye.subrays)
-    _shade(hits["primID"], hits["tfar"], hits["u"], hits["v"], dirs, footprint, eye.weights, t.rows, t.quad,
-           t.atlas.shape[1], t.rects, np.float32(t.sky), mipmap, y[b0 : b0 + bodies])
+    _shade(
+        hits["primID"],
+        hits["tfar"],
+        hits["u"],
+        hits["v"],
+        dirs,
+        footprint,
+        eye.weights,
+        t.rows,
+        t.quad,
+        t.atlas.shape[1],
+        t.rects,
+        np.float32(t.sky),
+        mipmap,
+        y[b0 : b0 + bodies],
+    )
 
 
-def render_bodies(scene, eye: EyeRays, poses: np.ndarray, b0: int, b1: int, out: ViewArrays,
-                  nearness: bool, scratch: Scratch) -> None:
+def render_bodies(
+    scene,
+    eye: EyeRays,
+    poses: np.ndarray,
+    b0: int,
+    b1: int,
+    out: ViewArrays,
+    nearness: bool,
+    scratch: Scratch,
+) -> None:
     """Render bodies [b0, b1) of ``poses`` (B, 12) through the Embree ``scene`` into rows of ``out``.
 
     ``nearness``: cast the n axis rays per body for distance and mu when K > 1 (K = 1 reuses the
@@ -176,8 +199,9 @@ def render_bodies(scene, eye: EyeRays, poses: np.ndarray, b0: int, b1: int, out:
         out.mu[b0:b1] = np.nan
 
 
-def render_views(scene, eye: EyeRays, poses: np.ndarray, nearness: bool = True,
-                 scratch: Scratch | None = None) -> ViewArrays:
+def render_views(
+    scene, eye: EyeRays, poses: np.ndarray, nearness: bool = True, scratch: Scratch | None = None
+) -> ViewArrays:
     """All B views of ``poses`` (B, 12) in this process, chunk by chunk -> fresh ViewArrays (B, n)."""
     bodies = len(poses)
     out, scratch = ViewArrays.empty(bodies, eye.n), scratch or Scratch()

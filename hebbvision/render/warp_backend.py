@@ -34,9 +34,15 @@ def _kernel():
     wp = _import_warp()
 
     @wp.kernel
-    def cast_rays(mesh: wp.uint64, origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
-                  max_t: float, t_out: wp.array(dtype=float), face_out: wp.array(dtype=wp.int64),
-                  bary_out: wp.array(dtype=wp.vec2)):
+    def cast_rays(
+        mesh: wp.uint64,
+        origins: wp.array(dtype=wp.vec3),
+        directions: wp.array(dtype=wp.vec3),
+        max_t: float,
+        t_out: wp.array(dtype=float),
+        face_out: wp.array(dtype=wp.int64),
+        bary_out: wp.array(dtype=wp.vec2),
+    ):
         i = wp.tid()
         q = wp.mesh_query_ray(mesh, origins[i], directions[i], max_t)
         if q.result:
@@ -79,9 +85,15 @@ class WarpRayCaster(RayCasterBase):
         t = torch.empty(n, dtype=torch.float32, device=dev)
         face = torch.empty(n, dtype=torch.int64, device=dev)
         bary = torch.empty((n, 2), dtype=torch.float32, device=dev)
-        args = [mesh.id, wp.from_torch(origins.detach(), dtype=wp.vec3),
-                wp.from_torch(directions.detach(), dtype=wp.vec3), self.max_t,
-                wp.from_torch(t), wp.from_torch(face), wp.from_torch(bary, dtype=wp.vec2)]
+        args = [
+            mesh.id,
+            wp.from_torch(origins.detach(), dtype=wp.vec3),
+            wp.from_torch(directions.detach(), dtype=wp.vec3),
+            self.max_t,
+            wp.from_torch(t),
+            wp.from_torch(face),
+            wp.from_torch(bary, dtype=wp.vec2),
+        ]
         wp_dev = wp.device_from_torch(dev)
         if dev.type == "cuda":
             with wp.ScopedStream(wp.stream_from_torch(dev)):

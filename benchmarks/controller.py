@@ -1,0 +1,61 @@
+"""Cost of the control laws per batch vs rendering the same batch; prints one JSON line.
+
+B = 256 images of the 1,398-ommatidia eye: the dense learned law (two n x 3 x n tensors, eq. 10),
+the sparse known-geometry PD law, and rendering B = 256 views of the forest (K = 1 and K = 7, embree-mp).
+Target (issue 4): the dense law for B = 256 costs less than rendering B = 256 views.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import torch
+
+from hebbvision import load_config
+from hebbvision.control import DenseTensor, law_from_config
+from hebbvision.learning import learned_controller
+from hebbvision.simulator import Simulator
+
+
+def best(fn, repeats: int = 5) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def main() -> None:
+    result = {"benchmark": "controller", "batch": 256, "torch_threads": torch.get_num_threads()}
+    for k in (1, 7):
+        overrides = ["--optics.subrays", str(k), "--render.backend", "embree-mp"]
+        cfg = load_config("configs/forest.yaml", overrides)
+        with Simulator(cfg) as sim:
+            r, p = sim.random_free_poses(256, torch.Generator().manual_seed(0))
+            seconds = best(lambda sim=sim, r=r, p=p: sim.renderer.render(r, p))
+            result[f"render_K{k}_ms"] = round(1e3 * seconds, 2)
+            eye, goal = sim.eye, sim.goal()
+    n = eye.n
+    gen = torch.Generator().manual_seed(1)
+    y, y_dot = torch.rand(256, n, generator=gen), torch.randn(256, n, generator=gen)
+    a, b = (1e-3 * torch.randn(n, 3, n, generator=gen) for _ in range(2))
+    dense = learned_controller(a, b, cfg)
+    assert isinstance(dense.A, DenseTensor)
+    pd = law_from_config(cfg, eye, "pd")
+    result["dense_law_ms"] = round(1e3 * best(lambda: dense(y, y_dot, goal.y)), 2)
+    result["geometric_pd_law_ms"] = round(1e3 * best(lambda: pd(y, y_dot, goal.y)), 2)
+    flops = 2 * 2 * 256 * 3 * n * n
+    result["dense_law_gflops"] = round(flops / (result["dense_law_ms"] * 1e-3) / 1e9, 1)
+    for k in (1, 7):
+        result[f"dense_over_render_K{k}"] = round(result["dense_law_ms"] / result[f"render_K{k}_ms"], 3)
+    result["target"] = "dense_law_ms < render_ms (default optics K = 7)"
+    result["loadavg_1min"] = round(os.getloadavg()[0], 2)
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

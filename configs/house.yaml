@@ -1,0 +1,38 @@
+# The paper's artificial world (house): otherwise the setting of forest.yaml. SI units, fly-like
+# scale (see README). Unset keys take the defaults documented in hebbvision/config.py.
+run:
+  seed: 0
+  device: cpu
+  dtype: float32
+dynamics:
+  order: second
+  dt: 0.01
+  mass: 1.0e-6
+  inertia: [4.0e-13, 4.0e-13, 4.0e-13]
+  damping_rot: 4.0e-13
+  damping_trans: 1.0e-6
+eye:
+  name: buchner71
+optics:
+  subrays: 7
+  filter: lognormal
+  quantize: true
+world:
+  name: house
+  seed: 0
+render:
+  backend: embree-mp
+sim:
+  batch_size: 256
+control:
+  law: pd
+  k_p: 1.0
+  k_d: 0.5
+  alpha: 0.2
+bootstrap:
+  episodes: 20000
+  force_episodes: 20000
+  duration: 0.2
+  force_worlds: collection
+  subrays: 1
+  normalization: inverse-covariance
