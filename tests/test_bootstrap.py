@@ -44,11 +44,16 @@ def test_accumulator_matches_brute_force():
     acc.update(y[20:], yd[20:], torque=tau[20:], force=f[20:], weight=0.01)
     m = torch.einsum("ik,iu,is->uks", tau.double(), yd.double(), y.double()) / s
     n_mean = torch.einsum("ik,iu,is->uks", f[20:].double(), yd[20:].double(), y[20:].double()) / 30
-    torch.testing.assert_close(acc.M(), m)
-    torch.testing.assert_close(acc.N(), n_mean)
+    torch.testing.assert_close(acc.M(centered=False), m)
+    torch.testing.assert_close(acc.N(centered=False), n_mean)
+    ybar = y.double().mean(0)  # the centring uses the mean image over all samples
+    m_c = torch.einsum("ik,iu,is->uks", tau.double(), yd.double(), y.double() - ybar) / s
+    torch.testing.assert_close(acc.M(), m_c)
     torch.testing.assert_close(acc.P(), torch.cov(y.double().T, correction=0))
-    a, _b = acc.tensors()
-    torch.testing.assert_close(a, torch.einsum("uks,sv->ukv", m, acc.P()))
+    a, _b = acc.tensors("covariance")
+    torch.testing.assert_close(a, torch.einsum("uks,sv->ukv", m_c, acc.P()))
+    a_none, _ = acc.tensors("none", centered=False)
+    torch.testing.assert_close(a_none, m)
     a_inv, _ = acc.tensors("inverse-covariance", ridge=1e-3)
     assert a_inv.shape == (n, 3, n) and torch.isfinite(a_inv).all()
 
@@ -85,8 +90,10 @@ def test_permuted_eye_learns_the_same_controller_up_to_the_permutation():
     perm = perm_eye.permutation
     t, tp = boot.tensors(), boot_p.tensors()
     for key in ("A", "B"):
+        # P^-1 (the default normalization) of this tiny run's near-singular covariance amplifies the
+        # float32 rounding differences of summing in another order: compare at 1e-4 of the scale
         scale = float(t[key].abs().max())
-        torch.testing.assert_close(_unpermute(tp[key], perm), t[key], rtol=1e-4, atol=1e-6 * scale)
+        torch.testing.assert_close(_unpermute(tp[key], perm), t[key], rtol=1e-3, atol=1e-4 * scale)
     assert tp["c_a"] == pytest.approx(t["c_a"], rel=1e-4) and tp["c_b"] == pytest.approx(t["c_b"], rel=1e-4)
     sim.close()
     sim_p.close()
