@@ -9,24 +9,14 @@ from __future__ import annotations
 
 import json
 import os
-import time
 
 import torch
+from timing import best_seconds
 
 from hebbvision import load_config
 from hebbvision.control import DenseTensor, law_from_config
 from hebbvision.learning import learned_controller
 from hebbvision.simulator import Simulator
-
-
-def best(fn, repeats: int = 5) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def main() -> None:
@@ -36,7 +26,7 @@ def main() -> None:
         cfg = load_config("configs/forest.yaml", overrides)
         with Simulator(cfg) as sim:
             r, p = sim.random_free_poses(256, torch.Generator().manual_seed(0))
-            seconds = best(lambda sim=sim, r=r, p=p: sim.renderer.render(r, p))
+            seconds = best_seconds(lambda sim=sim, r=r, p=p: sim.renderer.render(r, p))
             result[f"render_K{k}_ms"] = round(1e3 * seconds, 2)
             eye, goal = sim.eye, sim.goal()
     n = eye.n
@@ -46,8 +36,8 @@ def main() -> None:
     dense = learned_controller(a, b, cfg)
     assert isinstance(dense.A, DenseTensor)
     pd = law_from_config(cfg, eye, "pd")
-    result["dense_law_ms"] = round(1e3 * best(lambda: dense(y, y_dot, goal.y)), 2)
-    result["geometric_pd_law_ms"] = round(1e3 * best(lambda: pd(y, y_dot, goal.y)), 2)
+    result["dense_law_ms"] = round(1e3 * best_seconds(lambda: dense(y, y_dot, goal.y)), 2)
+    result["geometric_pd_law_ms"] = round(1e3 * best_seconds(lambda: pd(y, y_dot, goal.y)), 2)
     flops = 2 * 2 * 256 * 3 * n * n
     result["dense_law_gflops"] = round(flops / (result["dense_law_ms"] * 1e-3) / 1e9, 1)
     for k in (1, 7):

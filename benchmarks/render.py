@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import json
 import os
-import time
 
 import numpy as np
 import torch
 from embreex import rtcore_scene
+from timing import best_seconds
 
 from hebbvision import load_config
 from hebbvision.render.embree_backend import build_scene
@@ -26,14 +26,6 @@ from hebbvision.simulator import Simulator
 REPEATS = 5
 
 
-def best_seconds(fn, repeats: int = REPEATS) -> float:
-    fn()  # warm up (worker start, caches)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def case(world, eye, rot, pos, k: int) -> dict:

@@ -84,23 +84,8 @@ class Simulator:
         self.device = torch.device(cfg.run.device)
         self.dtype = getattr(torch, cfg.run.dtype)
         self.eye = eye if eye is not None else eye_from_config(cfg)
-        self.world = world if world is not None else world_from_config(cfg)
-        options = (
-            {}
-            if cfg.render.workers is None or cfg.render.backend != "embree-mp"
-            else {"num_workers": cfg.render.workers}
-        )
-        self.renderer = EyeRenderer(
-            self.world,
-            self.eye,
-            cfg.optics.subrays,
-            cfg.render.backend,
-            cfg.optics.subray_seed,
-            self.device,
-            self.dtype,
-            mipmap=cfg.optics.mipmap,
-            **options,
-        )
+        self.renderer = None
+        self.set_world(world if world is not None else world_from_config(cfg))
         self.body = RigidBody(
             cfg.dynamics.body_params(self.dtype, self.device),
             cfg.dynamics.dt,
