@@ -23,25 +23,30 @@ from hebbvision.render.embree_backend import build_scene
 from hebbvision.render.renderer import EyeRenderer
 from hebbvision.simulator import Simulator
 
-REPEATS = 5
 
-
-
-
-def case(world, eye, rot, pos, k: int) -> dict:
-    rates = {}
-    for backend in ("embree", "embree-mp"):
-        with EyeRenderer(world, eye, subrays=k, backend=backend) as rend:
-            n_rays = rot.shape[0] * eye.n * (k if k == 1 else k + 1)  # K > 1 adds the axis rays for mu
-            rates[backend] = n_rays / best_seconds(lambda rend=rend: rend.render(rot, pos))
-            if backend == "embree":
-                dirs = torch.einsum("bij,nkj->bnki", rot, rend.subray_directions).reshape(-1, 3)
+def case(world, eye, rot, pos, k: int, rounds: int = 6) -> dict:
+    """Best-of-``rounds`` rates, the three contenders timed in rotation within each round: this VM's
+    single-core speed drifts by tens of percent from minute to minute, and timing them back to back
+    lets that drift hit all three alike instead of skewing their ratios."""
+    n_rays = rot.shape[0] * eye.n * (k if k == 1 else k + 1)  # K > 1 adds the axis rays for mu
+    single = EyeRenderer(world, eye, subrays=k, backend="embree")
+    multi = EyeRenderer(world, eye, subrays=k, backend="embree-mp")
+    dirs = torch.einsum("bij,nkj->bnki", rot, single.subray_directions).reshape(-1, 3)
     origins = pos[:, None, None, :].expand(-1, eye.n, k, 3).reshape(-1, 3)
     o = np.ascontiguousarray(origins.numpy(), dtype=np.float32)
     d = np.ascontiguousarray(dirs.numpy(), dtype=np.float32)
     scene = build_scene(world.vertices, world.faces)
     assert isinstance(scene, rtcore_scene.EmbreeScene)
-    raw = len(o) / best_seconds(lambda: scene.run(o, d, output=1))
+    contenders = {"raw": (len(o), lambda: scene.run(o, d, output=1)),
+                  "embree": (n_rays, lambda: single.render(rot, pos)),
+                  "embree-mp": (n_rays, lambda: multi.render(rot, pos))}
+    rates = dict.fromkeys(contenders, 0.0)
+    for _ in range(rounds):
+        for name, (count, fn) in contenders.items():
+            rates[name] = max(rates[name], count / best_seconds(fn, repeats=1))
+    single.close()
+    multi.close()
+    raw = rates["raw"]
     return {
         f"K{k}_raw_embreex_rays_per_s": round(raw),
         f"K{k}_renderer_embree_rays_per_s": round(rates["embree"]),
