@@ -110,23 +110,35 @@ def _run_chunks(scene, views: dict[str, np.ndarray], n_rays: int, chunk: int, co
         done += hi - lo
 
 
+def _body_bounds(bodies: int, chunk: int, processes: int) -> tuple[int, ...]:
+    """Chunk boundaries 0 = c0 < c1 < ... = bodies: ``chunk`` bodies each, tapering near the end
+    (guided scheduling: about remaining / (2 · processes), at least 2) so that the processes run out
+    of work within a small chunk of each other instead of one waiting for a whole large one."""
+    bounds, lo = [0], 0
+    while lo < bodies:
+        size = min(chunk, max(2, math.ceil((bodies - lo) / (2 * processes))))
+        lo = min(bodies, lo + size)
+        bounds.append(lo)
+    return tuple(bounds)
+
+
 def _render_chunks(
     scene,
     eye: EyeRays,
     poses: np.ndarray,
     out: ViewArrays,
-    chunk: int,
+    bounds: tuple[int, ...],
     counter,
     nearness: bool,
     scratch: Scratch,
 ) -> int:
-    """Render chunks of ``chunk`` bodies of the shared view block until the counter passes the end."""
-    done, bodies = 0, len(poses)
+    """Render chunks [bounds[k], bounds[k + 1]) of the shared view block until the counter passes the end."""
+    done, last = 0, len(bounds) - 1
     while True:
         k = _next_chunk(counter)
-        lo, hi = k * chunk, min((k + 1) * chunk, bodies)
-        if lo >= bodies:
+        if k >= last:
             return done
+        lo, hi = bounds[k], bounds[k + 1]
         render_bodies(scene, eye, poses, lo, hi, out, nearness, scratch)
         done += hi - lo
 
@@ -142,16 +154,16 @@ def _attach(blocks: dict, role: str, name: str) -> memoryview:
 
 
 def _serve(scene, msg, blocks: dict, eye: EyeRays | None, counter, scratch: Scratch) -> int:
-    """One ("cast", block, capacity, n, chunk) or ("render", block, bodies, chunk, nearness) message;
+    """One ("cast", block, capacity, n, chunk) or ("render", block, bodies, bounds, nearness) message;
     the views die with this frame, so a grown block can be closed on the next message."""
     kind, name, *args = msg
     buf = _attach(blocks, kind, name)
     if kind == "cast":
         capacity, n_rays, chunk = args
         return _run_chunks(scene, _ray_views(buf, capacity), n_rays, chunk, counter)
-    bodies, chunk, nearness = args
+    bodies, bounds, nearness = args
     poses, out = _view_arrays(buf, bodies, eye.n)
-    return _render_chunks(scene, eye, poses, out, chunk, counter, nearness, scratch)
+    return _render_chunks(scene, eye, poses, out, bounds, counter, nearness, scratch)
 
 
 def _worker_main(conn, mesh_name: str, n_vertices: int, n_faces: int, counter, robust: bool) -> None:
@@ -257,10 +269,10 @@ class _Pool:
         self.counter.value = 0
         self._send_all(("cast", self.blocks["cast"].name, self.capacity, n_rays, chunk))
 
-    def start_render(self, bodies: int, chunk: int, nearness: bool) -> None:
+    def start_render(self, bodies: int, bounds: tuple[int, ...], nearness: bool) -> None:
         """Reset the chunk counter and wake every worker on the view block's poses."""
         self.counter.value = 0
-        self._send_all(("render", self.blocks["render"].name, bodies, chunk, nearness))
+        self._send_all(("render", self.blocks["render"].name, bodies, bounds, nearness))
 
     def set_eye(self, eye: EyeRays) -> None:
         """Give every worker the eye's rays and shading tables (pickled once); wait until all have them."""
@@ -408,10 +420,11 @@ class ParallelEmbreeRayCaster(RayCasterBase):
             self._eye = eye
         shared, out = pool.view_arrays(bodies, eye.n)
         shared[:] = poses
-        chunk = eye.chunk_bodies(bodies, self.num_workers + 1)
+        processes = self.num_workers + 1
+        bounds = _body_bounds(bodies, eye.chunk_bodies(bodies, processes), processes)
         try:
-            pool.start_render(bodies, chunk, nearness)
-            _render_chunks(self._local.scene, eye, shared, out, chunk, pool.counter, nearness, self._scratch)
+            pool.start_render(bodies, bounds, nearness)
+            _render_chunks(self._local.scene, eye, shared, out, bounds, pool.counter, nearness, self._scratch)
             pool.finish()
             # copies, because the shared block is overwritten by the next render
             return ViewArrays(out.y.copy(), out.distance.copy(), out.mu.copy())
