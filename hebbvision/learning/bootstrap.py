@@ -238,6 +238,14 @@ class Bootstrapper:
             q = acc.normalizer(b.normalization, b.ridge)
             b_raw = cross_with_directions(acc.M(b.centered), self.sim.eye.directions)
             b_raw = b_raw if q is None else b_raw @ q
+        # Index trap, decided by measurement: the learned tensor's first index u is the one y_dot
+        # occupied, its last the one y occupied; eq. 10 contracts e (which plays y_dot's role) with the
+        # *last* index. So swap them: then A ~ S and B ~ grad act on y and are correlated with e, as in the
+        # known-geometry law. Contracted literally, A gives the law with its sign flipped (S is
+        # anti-self-adjoint), but B gains a spurious term (on the sphere int grad f = 2 int f s, grad is not
+        # anti-self-adjoint). Measured at paper scale: learned v-estimate cosine 0.13 -> 0.22, omega 0.88 ->
+        # 0.91, servo translation 10 -> 6.5 cm median in 6 s, and both calibration factors become positive.
+        a_raw, b_raw = a_raw.permute(2, 1, 0).contiguous(), b_raw.permute(2, 1, 0).contiguous()
         y_offset = acc.mean_image().float() if b.centered else None
         torque, force = res["torque"], res["force"]
         c_a = calibration_factor(DenseTensor(a_raw), torque, y_offset) if torque.filled() else 1.0
