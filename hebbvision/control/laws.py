@@ -171,7 +171,7 @@ def _photometric(eye, k_p, k_d, inertia_norm, mass, order, alpha=None, **options
 def law_from_config(cfg, eye, name: str | None = None) -> nn.Module:
     """The law ``name`` (default ``cfg.control.law``) with the config's gains and body scales."""
     c, d = cfg.control, cfg.dynamics
-    inertia_norm = float(torch.linalg.matrix_norm(d.inertia_matrix(), ord=2))
+    inertia_norm = d.body_params().inertia_norm
     options = {"lm_damping": c.lm_damping} if (name or c.law) == "photometric" else {}
     return make_law(
         name or c.law,

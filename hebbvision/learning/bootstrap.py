@@ -125,7 +125,7 @@ def learned_controller(
     -k_p phi - k_d omega and -k_p p - k_d v directly.
     """
     d, c = cfg.dynamics, cfg.control
-    inertia_norm = float(torch.linalg.matrix_norm(d.inertia_matrix(), ord=2))
+    inertia_norm = d.body_params().inertia_norm
     second = d.order == "second"
     gains = Gains(c.k_p, c.k_d if second else 0.0, inertia_norm if second else 1.0, d.mass if second else 1.0)
     return TensorController(
@@ -148,8 +148,8 @@ class Bootstrapper:
         self.acc = HebbianAccumulator(sim.eye.n, cfg.bootstrap.decay)
         cap = cfg.bootstrap.calibration_samples
         self.reservoirs = {
-            "torque": Reservoir(cap, sim.eye.n, cfg.run.seed),
-            "force": Reservoir(cap, sim.eye.n, cfg.run.seed + 1),
+            "torque": Reservoir(cap, sim.eye.n),
+            "force": Reservoir(cap, sim.eye.n),
         }
         self.next_batch = 0
         self.episodes_done = 0

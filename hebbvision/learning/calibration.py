@@ -28,7 +28,7 @@ class Reservoir:
     sequential reservoir sampling this is independent of the order batches arrive in, so ranks of a
     distributed run merge their reservoirs into exactly the single-process one."""
 
-    def __init__(self, capacity: int, n: int, seed: int = 0):
+    def __init__(self, capacity: int, n: int):
         self.capacity, self.n = capacity, n
         self.keys = torch.empty(0, dtype=torch.float64)
         self.y = torch.empty(0, n)
