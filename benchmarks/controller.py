@@ -1,7 +1,8 @@
 """Cost of the control laws per batch vs rendering the same batch; prints one JSON line.
 
 B = 256 images of the 1,398-ommatidia eye: the dense learned law (two n x 3 x n tensors, eq. 10),
-the sparse known-geometry PD law, and rendering B = 256 views of the forest (K = 1 and K = 7, embree-mp).
+the same in bfloat16 (control.precision), the sparse known-geometry PD law, and
+rendering B = 256 views of the forest (K = 1 and K = 7, embree-mp).
 Target (issue 4): the dense law for B = 256 costs less than rendering B = 256 views.
 """
 
@@ -37,6 +38,8 @@ def main() -> None:
     assert isinstance(dense.A, DenseTensor)
     pd = law_from_config(cfg, eye, "pd")
     result["dense_law_ms"] = round(1e3 * best_seconds(lambda: dense(y, y_dot, goal.y)), 2)
+    bf16 = learned_controller(a, b, load_config("configs/forest.yaml", ["--control.precision", "bfloat16"]))
+    result["dense_law_bfloat16_ms"] = round(1e3 * best_seconds(lambda: bf16(y, y_dot, goal.y)), 2)
     result["geometric_pd_law_ms"] = round(1e3 * best_seconds(lambda: pd(y, y_dot, goal.y)), 2)
     flops = 2 * 2 * 256 * 3 * n * n
     result["dense_law_gflops"] = round(flops / (result["dense_law_ms"] * 1e-3) / 1e9, 1)

@@ -109,11 +109,14 @@ def load_checkpoint(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], d
     return tensors, json.loads(metadata["meta"])
 
 
-def load_controller(path: str | os.PathLike, eye=None, device: str | torch.device = "cpu"):
+def load_controller(
+    path: str | os.PathLike, eye=None, device: str | torch.device = "cpu", precision: str | None = None
+):
     """The ready controller module of a checkpoint (any kind: hebbian or backprop).
 
     ``eye``: the eye it will see through; if given, its identity must be the checkpoint's (same
     directions in the same order), else the error names both. Without it the check is skipped.
+    ``precision``: "float32" or "bfloat16" for the contraction (default: the stored control.precision).
     """
     import yaml
 
@@ -130,7 +133,10 @@ def load_controller(path: str | os.PathLike, eye=None, device: str | torch.devic
             "again for this eye, or pass the eye from the checkpoint's config "
             "(hebbvision.checkpoint.eye_from_checkpoint)"
         )
-    cfg = config_from_dict(yaml.safe_load(meta["config"]))
+    stored = yaml.safe_load(meta["config"])
+    if precision is not None:
+        stored.setdefault("control", {})["precision"] = precision
+    cfg = config_from_dict(stored)
     ctrl = learned_controller(
         tensors["A"], tensors["B"], cfg, name=meta.get("kind", "learned"), y_offset=tensors.get("y_offset")
     )

@@ -19,11 +19,13 @@ from typing import Literal
 import yaml
 
 __all__ = [
+    "BackpropConfig",
     "BootstrapConfig",
     "Config",
     "ConfigError",
     "ControlConfig",
     "DynamicsConfig",
+    "EvalConfig",
     "EyeConfig",
     "OpticsConfig",
     "RenderConfig",
@@ -249,6 +251,9 @@ class ControlConfig:
     """alpha of Condition 3 / Props. 4, 6, 7, 1/m: stands in for the unknown nearness."""
     lm_damping: float = 0.01
     """photometric: Levenberg-Marquardt damping of the Gauss-Newton step."""
+    precision: Literal["float32", "bfloat16"] = "float32"
+    """Learned (dense) laws: dtype of the (B, n) @ (n, 3n) product. bfloat16 (float32 accumulation) is
+    ~5x faster on CPUs with AMX/AVX512-BF16 and on recent GPUs; commands then differ by ~1 %."""
 
     def __post_init__(self):
         require("k_p", self.k_p, self.k_p >= 0, "a gain >= 0")
@@ -258,8 +263,81 @@ class ControlConfig:
 
 
 @dataclass
+class BackpropConfig:
+    """The backprop comparison (bootstrap.method = backprop): the same controller's tensors learned by
+    gradient descent on interaction data from the same simulator and worlds (hebbvision.learning.backprop).
+
+    An episode is one start state flown for bootstrap.duration, as a Hebbian episode is, so budgets in
+    episodes compare at equal simulator cost; the policy recipe flies bootstrap.episodes +
+    bootstrap.force_episodes episodes (each teaches both tensors), the model recipe exactly the Hebbian
+    episodes."""
+
+    recipe: Literal["policy", "model"] = "policy"
+    """policy: regress the controller's (tau, f) on a true-state PD teacher near the goal (supervised, as
+    the CDC 2009 prior work); model: fit the bilinear forward model y_dot ~ W (command x y) on the Hebbian
+    episodes, then form A, B as Algorithm 1 does (index swap, efference-copy calibration)."""
+    optimizer: Literal["adam", "sgd"] = "adam"
+    """Optimizer of the trainable tensors (sgd: with Nesterov momentum 0.9)."""
+    lr: float | None = None
+    """Peak learning rate, dimensionless: in units of the step that moves an output by its rms when all
+    its features agree (Adam), or of 1 / the loss's largest-curvature bound (SGD), set from the first
+    batch so one value serves any eye size. None: 3 for policy, 1 for model (measured)."""
+    lr_schedule: Literal["constant", "cosine"] = "cosine"
+    """constant, or cosine decay from lr to lr * lr_final over the run's planned optimizer steps."""
+    lr_final: float = 0.05
+    """cosine: the final learning rate as a fraction of lr."""
+    steps_per_batch: int = 32
+    """Optimizer steps on each new batch of episodes (minibatches drawn from that batch's samples; 32 x
+    512 is about 3 passes over a batch of 256 episodes; measured: 4x the default 8 raised the cosine at
+    2,048 episodes from 0.55 to 0.70 (model) and at 1,024 from 0.80 to 0.88 (policy), at ~3x the time)."""
+    minibatch: int = 512
+    """Samples (time steps of episodes) per optimizer step."""
+    weight_decay: float = 1.0e-2
+    """L2 penalty on the tensors relative to the mean squared feature, so the fitted model's optimum is
+    the Hebbian estimate with bootstrap.ridge = weight_decay (P^-1 normalization). 0 turns it off."""
+    teacher_k_p: float | None = None
+    """policy: the teacher's proportional gain, 1/s (None: control.k_p, the student's own)."""
+    teacher_k_d: float | None = None
+    """policy: the teacher's derivative gain, s (None: control.k_d; the student's e fixes the ratio)."""
+    rot_range_deg: float = 10.0
+    """policy: start attitudes uniform in geodesic distance up to this from the goal, degrees."""
+    trans_range: float = 0.2
+    """policy: start positions uniform in the ball of this radius around the goal, m."""
+    omega_std: float = 0.5
+    """policy: start body angular velocity, std of each component, rad/s."""
+    v_std: float = 0.1
+    """policy: start body linear velocity, std of each component, m/s."""
+    settle_steps: int = 5
+    """policy: leading steps of each episode not trained on, while the photoreceptor filter (reset to
+    rest) catches up with the motion (5 steps: 99 % of the log-normal filter's mass)."""
+    val_episodes: int = 64
+    """Held-out episodes (their own seeds) for the validation losses."""
+
+    def __post_init__(self):
+        require(
+            "lr", self.lr, self.lr is None or (math.isfinite(self.lr) and self.lr > 0), "None or a rate > 0"
+        )
+        require("lr_final", self.lr_final, 0 <= self.lr_final <= 1, "a fraction in [0, 1]")
+        require("steps_per_batch", self.steps_per_batch, self.steps_per_batch >= 1, "an integer >= 1")
+        require("minibatch", self.minibatch, self.minibatch >= 1, "an integer >= 1")
+        require("weight_decay", self.weight_decay, self.weight_decay >= 0, "a relative penalty >= 0")
+        for key in ("teacher_k_p", "teacher_k_d"):
+            value = getattr(self, key)
+            require(key, value, value is None or value >= 0, "None or a gain >= 0")
+        require("rot_range_deg", self.rot_range_deg, 0 <= self.rot_range_deg <= 180, "an angle in [0, 180]")
+        require("trans_range", self.trans_range, self.trans_range >= 0, "a distance >= 0 m")
+        require("omega_std", self.omega_std, self.omega_std >= 0, "a speed >= 0 rad/s")
+        require("v_std", self.v_std, self.v_std >= 0, "a speed >= 0 m/s")
+        require("settle_steps", self.settle_steps, self.settle_steps >= 0, "an integer >= 0")
+        require("val_episodes", self.val_episodes, self.val_episodes >= 1, "an integer >= 1")
+
+
+@dataclass
 class BootstrapConfig:
     """Hebbian bootstrapping (Algorithm 1) and the train program."""
+
+    method: Literal["hebbian", "backprop"] = "hebbian"
+    """The train program's learning rule: hebbian (Algorithm 1) or backprop (see the backprop section)."""
 
     episodes: int = 20000
     """Torque episodes (learn M) in the main world."""
@@ -317,6 +395,93 @@ class BootstrapConfig:
         require("checkpoint_every", self.checkpoint_every, self.checkpoint_every >= 1, "an integer >= 1")
 
 
+@dataclass
+class EvalConfig:
+    """The eval program: convergent examples and the Monte Carlo region of attraction (see
+    hebbvision.evaluation). Every controller sees the same initial conditions (seeded by run.seed)."""
+
+    controllers: list[str] = field(default_factory=lambda: ["checkpoint", "pd", "photometric", "none"])
+    """Controllers to compare: checkpoint (every --checkpoint given) and law names (hebbvision.control)."""
+    duration: float = 10.0
+    """Length of every run, s, from rest (translation is slow: PD from 0.8 m is at ~0.25 m after 10 s)."""
+    rot_levels_deg: list[float] = field(default_factory=lambda: [5.0, 10.0, 20.0, 30.0, 45.0, 60.0, 90.0])
+    """Region of attraction: initial rotation errors, deg (exact geodesic angle, random axis; p = goal)."""
+    trans_levels_m: list[float] = field(default_factory=lambda: [0.25, 0.5, 0.75, 1.0, 1.5])
+    """Region of attraction: initial translation errors, m (exact distance, random clear direction)."""
+    joint_levels: list[list[float]] = field(
+        default_factory=lambda: [[5.0, 0.25], [10.0, 0.5], [20.0, 0.75], [30.0, 1.0]]
+    )
+    """Region of attraction: joint initial errors, pairs [rotation deg, translation m]."""
+    trials: int = 15
+    """Monte Carlo runs per level (16 levels x 15 + the example = 241 runs: one batch of 256)."""
+    success_rot_deg: float = 2.0
+    """Success: settled rotation error at most this, deg (2x the paper's ~1 deg; PD settles to 0.4-1.1)."""
+    success_trans_m: float = 0.2
+    """Success: settled translation error at most this, m (PD settles to 5-11 cm; see README)."""
+    settle_window: float = 1.0
+    """Final error = the largest error over the last settle_window s (settled, not a lucky crossing)."""
+    subrays: int | None = 1
+    """Sub-rays per ommatidium during evaluation (None: optics.subrays); K = 1 keeps the eval short."""
+    example_rot_deg: float = 10.0
+    """Convergent example: initial rotation error, deg (the same initial pose for every controller)."""
+    example_trans_m: float = 0.25
+    """Convergent example: initial translation error, m."""
+    gains: Literal["checkpoint", "config"] = "checkpoint"
+    """checkpoint: a learned controller keeps the gains it was learned with; config: control.k_p, k_d too."""
+    goal_position: list[float] | None = None
+    """World-frame goal [x, y, z], m (default: the world's own; a mesh's is its bounding-box centre)."""
+
+    def __post_init__(self):
+        require("controllers", self.controllers, len(self.controllers) >= 1, "at least one controller")
+        require("duration", self.duration, self.duration > 0, "a duration > 0 s")
+        require("trials", self.trials, self.trials >= 1, "an integer >= 1")
+        require("success_rot_deg", self.success_rot_deg, self.success_rot_deg > 0, "an angle > 0 deg")
+        require("success_trans_m", self.success_trans_m, self.success_trans_m > 0, "a distance > 0 m")
+        require(
+            "settle_window",
+            self.settle_window,
+            0 <= self.settle_window < self.duration,
+            f"a window in [0, duration = {self.duration}) s",
+        )
+        require("subrays", self.subrays, self.subrays is None or self.subrays >= 1, "None or an integer >= 1")
+        # a level inside the success region would count as a success with no control at all
+        require(
+            "rot_levels_deg",
+            self.rot_levels_deg,
+            all(self.success_rot_deg < x <= 180 for x in self.rot_levels_deg),
+            f"angles in (success_rot_deg = {self.success_rot_deg}, 180] deg",
+        )
+        require(
+            "trans_levels_m",
+            self.trans_levels_m,
+            all(x > self.success_trans_m for x in self.trans_levels_m),
+            f"distances > success_trans_m = {self.success_trans_m} m",
+        )
+        require(
+            "joint_levels",
+            self.joint_levels,
+            all(
+                len(x) == 2 and self.success_rot_deg < x[0] <= 180 and x[1] > self.success_trans_m
+                for x in self.joint_levels
+            ),
+            "pairs [deg, m] beyond both success thresholds",
+        )
+        require(
+            "rot_levels_deg",
+            "all empty",
+            bool(self.rot_levels_deg or self.trans_levels_m or self.joint_levels),
+            "at least one level among rot_levels_deg, trans_levels_m, joint_levels",
+        )
+        require("example_rot_deg", self.example_rot_deg, 0 <= self.example_rot_deg <= 180, "[0, 180] deg")
+        require("example_trans_m", self.example_trans_m, self.example_trans_m >= 0, "a distance >= 0 m")
+        require(
+            "goal_position",
+            self.goal_position,
+            self.goal_position is None or len(self.goal_position) == 3,
+            "None or [x, y, z] in m",
+        )
+
+
 def _spd(values: list[float]) -> bool:
     import numpy as np
 
@@ -346,6 +511,10 @@ class Config:
     """The control law and gains."""
     bootstrap: BootstrapConfig = field(default_factory=BootstrapConfig)
     """Hebbian bootstrapping and the train program."""
+    backprop: BackpropConfig = field(default_factory=BackpropConfig)
+    """The backprop comparison (bootstrap.method = backprop)."""
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    """The eval program: convergent examples and region of attraction."""
 
 
 def build_parser(prog: str = "hebbvision", description: str = ""):

@@ -43,6 +43,24 @@ def test_tensor_form_equals_the_integrals_and_the_dense_tensor():
         torch.testing.assert_close(dense(y, e), direct, rtol=1e-4, atol=1e-5)
 
 
+def test_bfloat16_contraction_stays_close_to_float32():
+    """The bfloat16 product (float32 accumulation) of a dense tensor: commands within 2 % (rms over the
+    batch) of float32 on images of a smooth world, and the cached copy follows in-place changes."""
+    eye = get_eye("buchner71")
+    dense = rotation_tensor(eye).dense()
+    gen = torch.Generator().manual_seed(2)
+    coeff = torch.randn(4, 3, generator=gen)
+    y = 0.5 + 0.2 * torch.tanh(coeff @ eye.directions.float().T)  # smooth, mean-grey images
+    e = 0.05 * torch.randn(4, eye.n, generator=gen) + 0.1 * (coeff[:, :1] * eye.directions[:, 1].float())
+    exact = DenseTensor(dense)(y, e)
+    fast = DenseTensor(dense, compute_dtype=torch.bfloat16)
+    rel = (fast(y, e) - exact).norm() / exact.norm()
+    assert 0 < rel < 0.02
+    fast.tensor.mul_(-2.0)  # in place: the cached bfloat16 copy must be refreshed
+    rel = (fast(y, e) + 2.0 * exact).norm() / (2.0 * exact.norm())
+    assert rel < 0.02
+
+
 def test_pd_law_is_eq8():
     eye = get_eye("icosphere", subdivisions=2)
     law = make_law("pd", eye, k_p=1.3, k_d=0.4, alpha=0.25, inertia_norm=2.0, mass=3.0)

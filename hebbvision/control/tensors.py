@@ -27,17 +27,39 @@ class ControlTensor(nn.Module):
 
 
 class DenseTensor(ControlTensor):
-    """T (n, 3, n) held as a buffer (``trainable=False``) or an ``nn.Parameter`` (backprop)."""
+    """T (n, 3, n) held as a buffer (``trainable=False``) or an ``nn.Parameter`` (backprop).
 
-    def __init__(self, tensor: torch.Tensor, trainable: bool = False):
+    ``compute_dtype=torch.bfloat16`` runs the (B, n) @ (n, 3n) product in bfloat16 with float32
+    accumulation (the tensor's bfloat16 copy is cached until the tensor changes): on CPUs with AMX or
+    AVX512-BF16, and on recent GPUs, several times faster than float32, at ~0.4 % rounding per entry
+    (tests bound the command's error). Trainable tensors always use their own dtype.
+    """
+
+    def __init__(
+        self, tensor: torch.Tensor, trainable: bool = False, compute_dtype: torch.dtype | None = None
+    ):
         super().__init__()
         if tensor.dim() != 3 or tensor.shape[1] != 3 or tensor.shape[0] != tensor.shape[2]:
             raise ValueError(f"a control tensor is (n, 3, n); got {tuple(tensor.shape)}")
         self.n = tensor.shape[0]
+        self.compute_dtype = compute_dtype
         if trainable:
             self.tensor = nn.Parameter(tensor.clone())
         else:
             self.register_buffer("tensor", tensor.clone())
+
+    def _matrix(self, like: torch.Tensor) -> torch.Tensor:
+        """(3n, n) T[u, k, v] as rows (u, k), in the compute dtype (cached when it is not T's own)."""
+        flat = self.tensor.reshape(self.n * 3, self.n)
+        cd = self.compute_dtype
+        if cd is None or cd == flat.dtype or self.tensor.requires_grad:
+            return flat.to(like.dtype) if flat.dtype != like.dtype else flat
+        key = (cd, flat.device, flat.data_ptr(), self.tensor._version)
+        cache = self.__dict__.setdefault("_cast_cache", {})
+        if key not in cache:
+            cache.clear()
+            cache[key] = flat.to(cd)
+        return cache[key]
 
     def forward(self, y: torch.Tensor, e: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
         """(B, n), (B, n) -> (B, 3): one (B, n) @ (n, 3n) product, then the y-weighted sum over u.
@@ -47,8 +69,9 @@ class DenseTensor(ControlTensor):
         if weights is not None:
             e = e * weights
         n = self.n
-        z = e @ self.tensor.reshape(n * 3, n).T  # (B, 3n): sum_v T[u, k, v] e_v
-        return torch.einsum("buk,bu->bk", z.reshape(-1, n, 3), y)
+        matrix = self._matrix(e)
+        z = (e.to(matrix.dtype) @ matrix.T).to(y.dtype)  # (B, 3n): sum_v T[u, k, v] e_v
+        return torch.bmm(y[:, None, :], z.reshape(-1, n, 3))[:, 0]
 
     def dense(self) -> torch.Tensor:
         return self.tensor
@@ -89,7 +112,9 @@ class GeometricTensor(ControlTensor):
         w = self.weights.to(e.dtype) * e
         if weights is not None:
             w = w * weights
-        return torch.einsum("bn,bnk->bk", w, self.apply(y))
+        o = (self.operator(y) @ y.T.contiguous()).reshape(3, self.n, -1)  # [k, v, b] = (O y)^k_v
+        # a batched (1 x n) @ (n x 3) per body: einsum's path for this layout is 3-5x slower
+        return torch.bmm(w[:, None, :], o.permute(2, 1, 0))[:, 0]
 
     def dense(self) -> torch.Tensor:
         """(n, 3, n) T[u, k, v] = w_v O[k, v, u] materialized (for comparison with learned tensors)."""

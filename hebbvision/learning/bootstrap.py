@@ -19,7 +19,16 @@ from ..geometry import DEG, quat_to_matrix, random_poses_around, se3_exp
 from .calibration import Reservoir, calibration_factor
 from .hebbian import HebbianAccumulator
 
-__all__ = ["Bootstrapper", "HeldOut", "Plan", "learned_controller", "prop9_correlations"]
+__all__ = [
+    "Bootstrapper",
+    "Episodes",
+    "HeldOut",
+    "Plan",
+    "finish_tensors",
+    "known_geometry_cosines",
+    "learned_controller",
+    "prop9_correlations",
+]
 
 
 @dataclass(frozen=True)
@@ -117,8 +126,10 @@ def learned_controller(
     cfg,
     name: str = "bootstrapped",
     y_offset: torch.Tensor | None = None,
+    trainable: bool = False,
 ):
-    """The tensor controller with learned, calibrated tensors (n, 3, n) and the config's gains.
+    """The tensor controller with learned, calibrated tensors (n, 3, n) and the config's gains
+    (``trainable``: the tensors are ``nn.Parameter``s, for the backprop comparison).
 
     Calibrated tensors estimate velocities in physical units, so the body scales are ||I|| and m
     (second order) or 1 and 1 (first order), without alpha: the learned law approximates
@@ -128,9 +139,10 @@ def learned_controller(
     inertia_norm = d.body_params().inertia_norm
     second = d.order == "second"
     gains = Gains(c.k_p, c.k_d if second else 0.0, inertia_norm if second else 1.0, d.mass if second else 1.0)
+    compute = getattr(torch, c.precision)
     return TensorController(
-        DenseTensor(a_tensor.float()),
-        DenseTensor(b_tensor.float()),
+        DenseTensor(a_tensor.float(), trainable, compute_dtype=compute),
+        DenseTensor(b_tensor.float(), trainable, compute_dtype=compute),
         gains,
         d.order,
         name=name,
@@ -138,14 +150,53 @@ def learned_controller(
     )
 
 
+@dataclass(frozen=True)
+class Episodes:
+    """One batch of episodes, every step a sample (S = episodes x steps, time-major).
+
+    kind: "torque" | "force"; y, y_dot (S, n); signal (S, 3): the command (or with Remark 2 the sensed
+    velocity) each sample is correlated with; std: the commands' sigma.
+    """
+
+    kind: str
+    episodes: int
+    y: torch.Tensor
+    y_dot: torch.Tensor
+    signal: torch.Tensor
+    std: float
+
+
+def finish_tensors(a_raw: torch.Tensor, b_raw: torch.Tensor, y_offset, reservoirs: dict) -> dict:
+    """Learned (n, 3, n) estimates [u = y_dot's index, k, s = y's index] -> the controller's tensors:
+    the index swap into eq. 10's order, then the sign-and-scale calibration on the reservoirs.
+
+    Returns raw A, B (swapped), calibration factors, calibrated A, B and y_offset. Used by Hebbian
+    bootstrapping and by the backprop forward-model recipe alike.
+    """
+    a_raw, b_raw = a_raw.permute(2, 1, 0).contiguous(), b_raw.permute(2, 1, 0).contiguous()
+    torque, force = reservoirs["torque"], reservoirs["force"]
+    c_a = calibration_factor(DenseTensor(a_raw), torque, y_offset) if torque.filled() else 1.0
+    c_b = calibration_factor(DenseTensor(b_raw), force, y_offset) if force.filled() else 1.0
+    return {
+        "A_raw": a_raw,
+        "B_raw": b_raw,
+        "c_a": c_a,
+        "c_b": c_b,
+        "A": c_a * a_raw,
+        "B": c_b * b_raw,
+        "y_offset": y_offset,
+    }
+
+
 class Bootstrapper:
     """Runs Algorithm 1 on a Simulator; ``state()``/``load_state()`` for checkpoints and resume."""
 
-    def __init__(self, cfg, sim, rank: int = 0, world_size: int = 1):
+    def __init__(self, cfg, sim, rank: int = 0, world_size: int = 1, accumulate: bool = True):
         self.cfg, self.sim, self.rank, self.world_size = cfg, sim, rank, world_size
         self.plan = Plan.from_config(cfg)
         self.main_world = sim.world
-        self.acc = HebbianAccumulator(sim.eye.n, cfg.bootstrap.decay)
+        # accumulate=False: only fly episodes (the backprop forward-model recipe), no 94 MB of sums
+        self.acc = HebbianAccumulator(sim.eye.n, cfg.bootstrap.decay) if accumulate else None
         cap = cfg.bootstrap.calibration_samples
         self.reservoirs = {
             "torque": Reservoir(cap, sim.eye.n),
@@ -176,8 +227,10 @@ class Bootstrapper:
         self._world_key = key
 
     # ---- one batch ---------------------------------------------------------------------------------
-    def run_batch(self, j: int) -> int:
-        """Run batch j (all its episodes) and accumulate; returns the number of episodes."""
+    def fly_batch(self, j: int) -> Episodes:
+        """Fly batch j's episodes (its world, poses and commands from its generator alone) and fill the
+        calibration reservoir; returns every step's samples. Shared by Hebbian and backprop learning, so
+        both see exactly the same data at equal episodes."""
         cfg, sim, b = self.cfg, self.sim, self.cfg.bootstrap
         kind, index = self.plan.kind(j)
         self._use_world(kind, index)
@@ -204,15 +257,22 @@ class Bootstrapper:
             keys = torch.rand(size, generator=gen, dtype=torch.float64)  # drawn every step: determinism
             if t in (steps // 2, steps - 1):
                 self.reservoirs[kind].add(obs.y, obs.y_dot, predicted, keys)
-        y, y_dot, signal = torch.cat(ys), torch.cat(y_dots), torch.cat(signals)
+        return Episodes(kind, size, torch.cat(ys), torch.cat(y_dots), torch.cat(signals), std)
+
+    def run_batch(self, j: int) -> int:
+        """Run batch j (all its episodes) and accumulate; returns the number of episodes."""
+        return self.accumulate(self.fly_batch(j))
+
+    def accumulate(self, ep: Episodes) -> int:
+        """The Hebbian update of one flown batch (Algorithm 1, steps 2-4); returns its episodes."""
         self.acc.update(
-            y,
-            y_dot,
-            torque=signal if kind == "torque" else None,
-            force=signal if kind == "force" else None,
-            weight=sim.dt,
+            ep.y,
+            ep.y_dot,
+            torque=ep.signal if ep.kind == "torque" else None,
+            force=ep.signal if ep.kind == "force" else None,
+            weight=self.sim.dt,
         )
-        return size
+        return ep.episodes
 
     def run_batches(self, batches: list[int], callback=None) -> None:
         for j in batches:
@@ -238,27 +298,16 @@ class Bootstrapper:
             q = acc.normalizer(b.normalization, b.ridge)
             b_raw = cross_with_directions(acc.M(b.centered), self.sim.eye.directions)
             b_raw = b_raw if q is None else b_raw @ q
-        # Index trap, decided by measurement: the learned tensor's first index u is the one y_dot
-        # occupied, its last the one y occupied; eq. 10 contracts e (which plays y_dot's role) with the
-        # *last* index. So swap them: then A ~ S and B ~ grad act on y and are correlated with e, as in the
-        # known-geometry law. Contracted literally, A gives the law with its sign flipped (S is
-        # anti-self-adjoint), but B gains a spurious term (on the sphere int grad f = 2 int f s, grad is not
-        # anti-self-adjoint). Measured at paper scale: learned v-estimate cosine 0.13 -> 0.22, omega 0.88 ->
-        # 0.91, servo translation 10 -> 6.5 cm median in 6 s, and both calibration factors become positive.
-        a_raw, b_raw = a_raw.permute(2, 1, 0).contiguous(), b_raw.permute(2, 1, 0).contiguous()
+        # Index trap (the swap in finish_tensors), decided by measurement: the learned tensor's first
+        # index u is the one y_dot occupied, its last the one y occupied; eq. 10 contracts e (which plays
+        # y_dot's role) with the *last* index. So swap them: then A ~ S and B ~ grad act on y and are
+        # correlated with e, as in the known-geometry law. Contracted literally, A gives the law with its
+        # sign flipped (S is anti-self-adjoint), but B gains a spurious term (on the sphere
+        # int grad f = 2 int f s, grad is not anti-self-adjoint). Measured at paper scale: learned
+        # v-estimate cosine 0.13 -> 0.22, omega 0.88 -> 0.91, servo translation 10 -> 6.5 cm median in
+        # 6 s, and both calibration factors become positive.
         y_offset = acc.mean_image().float() if b.centered else None
-        torque, force = res["torque"], res["force"]
-        c_a = calibration_factor(DenseTensor(a_raw), torque, y_offset) if torque.filled() else 1.0
-        c_b = calibration_factor(DenseTensor(b_raw), force, y_offset) if force.filled() else 1.0
-        return {
-            "A_raw": a_raw,
-            "B_raw": b_raw,
-            "c_a": c_a,
-            "c_b": c_b,
-            "A": c_a * a_raw,
-            "B": c_b * b_raw,
-            "y_offset": y_offset,
-        }
+        return finish_tensors(a_raw, b_raw, y_offset, res)
 
     def controller(self, tensors=None):
         t = tensors or self.tensors()
@@ -266,11 +315,14 @@ class Bootstrapper:
 
     def cosines(self, heldout: HeldOut, controller) -> tuple[float, float]:
         """Mean cosine of the learned law's (tau, f) to the known-geometry PD law's on held-out states."""
-        pd = (
-            law_from_config(self.cfg, self.sim.eye, "pd")
-            if self.cfg.dynamics.order == "second"
-            else law_from_config(self.cfg, self.sim.eye, "flow")
-        )
+        return known_geometry_cosines(self.cfg, self.sim.eye, heldout, controller)
+
+
+def known_geometry_cosines(cfg, eye, heldout: HeldOut, controller) -> tuple[float, float]:
+    """Mean cosine of a learned law's (tau, f) to the known-geometry PD law's (flow law, first order) on
+    held-out states: the common yardstick of every learning rule."""
+    pd = law_from_config(cfg, eye, "pd" if cfg.dynamics.order == "second" else "flow")
+    with torch.no_grad():
         a_l, b_l = controller(heldout.y, heldout.y_dot, heldout.g)
         a_g, b_g = pd(heldout.y, heldout.y_dot, heldout.g, heldout.mu)
-        return mean_cosine(a_l, a_g), mean_cosine(b_l, b_g)
+    return mean_cosine(a_l, a_g), mean_cosine(b_l, b_g)

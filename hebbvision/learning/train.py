@@ -143,6 +143,10 @@ def train(
     cfg, out: str | os.PathLike, resume: str | os.PathLike | None = None, progress: bool = True
 ) -> dict:
     """Bootstrap A and B; writes DIR/checkpoint.safetensors, DIR/summary.json, DIR/tb; returns the summary."""
+    if cfg.bootstrap.method == "backprop":  # the comparison's gradient-descent recipes, same outputs
+        from .backprop_train import train_backprop
+
+        return train_backprop(cfg, out, resume, progress)
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
 
