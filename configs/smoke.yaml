@@ -16,3 +16,13 @@ bootstrap:
   heldout_states: 8
   log_every: 2
   checkpoint_every: 2
+eval:
+  controllers: [checkpoint, pd, photometric, none]
+  duration: 0.6
+  settle_window: 0.2
+  rot_levels_deg: [5.0, 60.0]
+  trans_levels_m: [0.3]
+  joint_levels: [[10.0, 0.3]]
+  trials: 3
+  example_rot_deg: 5.0
+  example_trans_m: 0.2

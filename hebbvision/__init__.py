@@ -28,6 +28,8 @@ _LAZY = {
     "load_controller": "checkpoint",
     "CheckpointError": "checkpoint",
     "train": "learning",
+    "closed_loop": "evaluation",
+    "evaluate": "evaluation",
 }
 
 __all__ = [
@@ -47,6 +49,8 @@ __all__ = [
     "WorldLoadError",
     "__version__",
     "available_eyes",
+    "closed_loop",
+    "evaluate",
     "get_eye",
     "get_world",
     "law_from_config",

@@ -24,9 +24,12 @@ def test_train_saves_resolved_config(tmp_path):
 
 
 def test_eval_saves_resolved_config(tmp_path):
-    proc = run(["eval.py", "--config", "configs/smoke.yaml", "--out", str(tmp_path / "ev")])
+    """The cheapest real eval (no control: nothing rendered after the goal); tests/test_eval.py does more."""
+    args = ["eval.py", "--config", "configs/smoke.yaml", "--eval.controllers", "[none]", "--eval.trials", "2"]
+    proc = run([*args, "--out", str(tmp_path / "ev")])
     assert proc.returncode == 0, proc.stderr
-    assert (tmp_path / "ev" / "config.yaml").exists()
+    saved = yaml.safe_load((tmp_path / "ev" / "config.yaml").read_text())
+    assert saved["eval"]["trials"] == 2 and (tmp_path / "ev" / "summary.json").exists()
 
 
 def test_bad_value_fails_before_any_work(tmp_path):

@@ -21,7 +21,7 @@ __all__ = ["train"]
 CHECKPOINT = "checkpoint.safetensors"
 
 
-def _distributed() -> tuple[int, int]:
+def distributed() -> tuple[int, int]:
     """(rank, world size); initializes torch.distributed when launched by torchrun (gloo on CPU)."""
     import torch.distributed as dist
 
@@ -151,7 +151,7 @@ def train(
     from tqdm import tqdm
 
     out = Path(out)
-    rank, world_size = _distributed()
+    rank, world_size = distributed()
     sim = Simulator(learning_config(cfg))
     boot = Bootstrapper(cfg, sim, rank, world_size)
     seconds_before = _resume(Path(resume), boot) if resume else 0.0

@@ -1,0 +1,114 @@
+"""Which controllers an evaluation compares: learned ones from checkpoints and the known-geometry laws.
+
+``eval.controllers`` lists names: ``checkpoint`` stands for every ``--checkpoint`` given (each labelled
+by its kind: ``hebbian``, ``backprop``; ``hebbian-2``... when several share a kind); any other name is a
+law of ``hebbvision.control.available_laws()``. Everything is checked before any simulation: an
+unknown name, a law for the other dynamics order, or a checkpoint learned with another eye map is an
+``EvalSetupError`` / ``CheckpointError`` saying which and what to do.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+from torch import nn
+
+__all__ = ["EvalSetupError", "Evaluated", "build_controllers", "checkpoint_identity"]
+
+
+class EvalSetupError(ValueError):
+    """An evaluation that cannot start (bad controller name, wrong order, no checkpoint...)."""
+
+
+@dataclass
+class Evaluated:
+    """One controller under evaluation: its label in summary.json and, if learned, its checkpoint."""
+
+    label: str
+    module: nn.Module
+    checkpoint: dict | None = None
+
+
+def checkpoint_identity(path, meta: dict) -> dict:
+    """What identifies a checkpoint in a summary: path, sha256 of the file, kind, eye identity, episodes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return {
+        "path": str(Path(path).resolve()),
+        "sha256": digest.hexdigest(),
+        "kind": meta.get("kind"),
+        "eye_name": meta.get("eye_name"),
+        "eye_identity": meta.get("eye_identity"),
+        "episodes": meta.get("episodes"),
+    }
+
+
+def _learned(cfg, eye, path) -> tuple[nn.Module, dict]:
+    from ..checkpoint import load_controller
+
+    module = load_controller(path, eye=eye, device=cfg.run.device)  # CheckpointError on another eye
+    meta = module.checkpoint_meta
+    order = getattr(module, "order", cfg.dynamics.order)
+    if order != cfg.dynamics.order:
+        raise EvalSetupError(
+            f"{path} commands a {order}-order system, but dynamics.order = {cfg.dynamics.order!r}: "
+            f"evaluate it with --dynamics.order {order}"
+        )
+    if cfg.eval.gains == "config":
+        if not hasattr(module, "gains"):
+            raise EvalSetupError(f"{path}: eval.gains = config needs a tensor controller with gains")
+        second = module.order == "second"
+        module.gains = dataclasses.replace(
+            module.gains, k_p=cfg.control.k_p, k_d=cfg.control.k_d if second else 0.0
+        )
+    return module, checkpoint_identity(path, meta)
+
+
+def build_controllers(cfg, eye, checkpoints: list[str] | tuple[str, ...] = ()) -> list[Evaluated]:
+    """The controllers of ``cfg.eval.controllers`` for ``eye``, in that order (see the module docstring).
+
+    Without checkpoints, ``checkpoint`` is dropped from the list (an error if nothing else remains);
+    checkpoints given while ``checkpoint`` is not listed are an error (they would be ignored silently).
+    """
+    from ..control import available_laws, law_from_config
+
+    names = list(cfg.eval.controllers)
+    laws = available_laws()
+    unknown = [n for n in names if n != "checkpoint" and n not in laws]
+    if unknown:
+        raise EvalSetupError(
+            f"eval.controllers: unknown controller(s) {unknown}; available: checkpoint (the --checkpoint "
+            f"files), {', '.join(laws)}"
+        )
+    if len(set(names)) != len(names):
+        raise EvalSetupError(f"eval.controllers = {names} names a controller twice")
+    if checkpoints and "checkpoint" not in names:
+        raise EvalSetupError(
+            f"--checkpoint given but eval.controllers = {names} has no 'checkpoint' entry: add it"
+        )
+    if not checkpoints:
+        names = [n for n in names if n != "checkpoint"]
+        if not names:
+            raise EvalSetupError("eval.controllers = [checkpoint] but no --checkpoint was given")
+    out: list[Evaluated] = []
+    for name in names:
+        if name != "checkpoint":
+            try:
+                module = law_from_config(cfg, eye, name)
+            except ValueError as err:  # the law commands the other dynamics order
+                raise EvalSetupError(f"eval.controllers: {err}") from None
+            out.append(Evaluated(name, module.to(cfg.run.device)))
+            continue
+        for path in checkpoints:
+            module, ident = _learned(cfg, eye, path)
+            label = ident["kind"] or "learned"
+            taken = {e.label for e in out} | set(names)
+            if label in taken:
+                label = next(f"{label}-{i}" for i in range(2, 10_000) if f"{label}-{i}" not in taken)
+            out.append(Evaluated(label, module, ident))
+    return out

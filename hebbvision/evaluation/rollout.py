@@ -1,0 +1,216 @@
+"""Closed-loop runs: a batch of bodies from rest at given poses, servoing towards the goal image.
+
+    traj = closed_loop(sim, controller, r0, p0, duration=10.0)       # (B, 3, 3), (B, 3) initial poses
+    ok = success(traj, rot_deg=2.0, trans_m=0.1, settle_window_s=1.0)  # (B,) bool
+
+Each step is the real loop (render -> photoreceptors -> controller -> dynamics): the controller only
+sees ``y``, ``y_dot``, the goal image ``g`` and, if it is an oracle (photometric servo, exact flow), the
+true nearness ``mu``. Errors are measured against the goal pose of ``sim.goal()``: rotation as the
+geodesic angle ``||Log(r_goal^T r)||`` in degrees, translation as ``|p - p_goal|`` in metres.
+
+A body whose command or state becomes NaN/inf, or whose speed runs away (> ``MAX_OMEGA`` rad/s or
+``MAX_V`` m/s), is stopped where it is (at rest, commands zeroed from then on) and marked ``diverged``:
+it counts as a failure, and the rest of the batch goes on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ..control.laws import NoControl
+from ..dynamics import NonFiniteStateError
+from ..geometry import DEG, rotation_distance
+
+__all__ = [
+    "MAX_OMEGA",
+    "MAX_V",
+    "Trajectory",
+    "closed_loop",
+    "final_errors",
+    "needs_nearness",
+    "settling_time",
+    "success",
+]
+
+MAX_OMEGA = 1.0e3
+"""rad/s: far beyond any fly (saccades peak near 30 rad/s); a body spinning faster has diverged."""
+MAX_V = 1.0e3
+"""m/s: likewise for translation (a fruit fly flies at most ~1.2 m/s)."""
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A batch of B closed-loop runs sampled at T = steps + 1 times (t = 0 is the reset).
+
+    t:           (T,) time, s
+    rot_err_deg: (T, B) geodesic rotation error to the goal attitude, deg
+    trans_err_m: (T, B) distance to the goal position, m
+    omega:       (T, B, 3) body-frame angular velocity, rad/s (None unless recorded)
+    v:           (T, B, 3) body-frame linear velocity, m/s (None unless recorded)
+    diverged:    (B,) bool: the run's command or state became non-finite or ran away (a failure)
+    """
+
+    t: torch.Tensor
+    rot_err_deg: torch.Tensor
+    trans_err_m: torch.Tensor
+    omega: torch.Tensor | None
+    v: torch.Tensor | None
+    diverged: torch.Tensor
+
+    @property
+    def dt(self) -> float:
+        return float(self.t[1] - self.t[0]) if len(self.t) > 1 else 0.0
+
+    @property
+    def batch_size(self) -> int:
+        return self.rot_err_deg.shape[1]
+
+
+def needs_nearness(controller) -> bool:
+    """Whether ``controller`` reads the true nearness mu (an oracle): then the renderer must produce it."""
+    from ..control.photometric import PhotometricServo
+
+    flag = getattr(controller, "needs_nearness", None)
+    if flag is not None:
+        return bool(flag)
+    return isinstance(controller, PhotometricServo) or bool(getattr(controller, "nearness_weighted", False))
+
+
+class _Recorder:
+    """Collects the per-step errors (and velocities if ``record``) against one goal pose."""
+
+    def __init__(self, goal, record: bool):
+        self.goal, self.record = goal, record
+        self.rot, self.trans, self.omega, self.v = [], [], [], []
+
+    def add(self, state) -> None:
+        r_goal = self.goal.rotation.expand(state.batch_size, 3, 3)
+        self.rot.append(rotation_distance(r_goal, state.rotation) / DEG)
+        self.trans.append((state.p - self.goal.position).norm(dim=-1))
+        if self.record:
+            self.omega.append(state.omega)
+            self.v.append(state.v)
+
+    def trajectory(self, dt: float, diverged: torch.Tensor) -> Trajectory:
+        rot = torch.stack(self.rot)
+        t = dt * torch.arange(rot.shape[0], dtype=torch.float64)
+        vel = (torch.stack(self.omega), torch.stack(self.v)) if self.record else (None, None)
+        return Trajectory(t, rot, torch.stack(self.trans), *vel, diverged=diverged)
+
+
+def _stop(sim, bodies: torch.Tensor, before=None) -> None:
+    """Bring ``bodies`` (B,) bool to rest (their commands are zeroed by the caller): where they are, or
+    at their pose in the state ``before`` the step (a runaway step may have flung them 1e20 m away)."""
+    s = sim.state
+    keep = ~bodies[:, None]
+    q, p = (
+        (s.q, s.p) if before is None else (torch.where(keep, s.q, before.q), torch.where(keep, s.p, before.p))
+    )
+    sim.state = s.replace(q=q, p=p, omega=torch.where(keep, s.omega, 0.0), v=torch.where(keep, s.v, 0.0))
+
+
+def _step(sim, a, b, diverged, nearness):
+    """One simulator step with the guards of the module docstring; returns (obs, diverged)."""
+    bad = ~(torch.isfinite(a).all(-1) & torch.isfinite(b).all(-1))
+    diverged, before = diverged | bad, sim.state
+    for _ in range(3):
+        a = torch.where(diverged[:, None], 0.0, a)
+        b = torch.where(diverged[:, None], 0.0, b)
+        try:
+            obs = sim.step(a, b, nearness)
+            break
+        except NonFiniteStateError as err:  # finite but huge commands: the state of those bodies overflowed
+            newly = torch.zeros_like(diverged)
+            newly[err.bodies] = True
+            diverged = diverged | newly
+            _stop(sim, diverged)
+    else:
+        raise RuntimeError("the simulator kept producing non-finite states after stopping the bad bodies")
+    s = obs.state
+    runaway = (s.omega.norm(dim=-1) > MAX_OMEGA) | (s.v.norm(dim=-1) > MAX_V)
+    # unconditionally (a no-op for the usual all-False mask): no host round trip in the step
+    _stop(sim, runaway & ~diverged, before)
+    diverged = diverged | runaway
+    return type(obs)(obs.y, obs.y_dot, obs.mu, sim.state), diverged
+
+
+def closed_loop(
+    sim,
+    controller,
+    rotation: torch.Tensor,
+    position: torch.Tensor,
+    duration: float,
+    record: bool = True,
+    goal=None,
+    on_step=None,
+) -> Trajectory:
+    """Run ``controller`` in closed loop for ``duration`` s from rest at (B, 3, 3), (B, 3) world poses.
+
+    ``goal``: a ``Goal`` (default ``sim.goal()``; pass it to compute the goal image once per world).
+    ``record``: keep the velocities too (the errors are always kept: success and settling need them).
+    ``on_step()`` is called after each step (progress bars). The controller runs under ``no_grad``.
+    """
+    goal = goal if goal is not None else sim.goal()
+    steps = max(1, round(duration / sim.dt))
+    rec = _Recorder(goal, record)
+    if isinstance(controller, NoControl):
+        return _coast(sim, rotation, position, steps, rec, on_step)
+    nearness = needs_nearness(controller)
+    obs = sim.reset(rotation, position, nearness)
+    diverged = torch.zeros(obs.y.shape[0], dtype=torch.bool, device=obs.y.device)
+    rec.add(obs.state)
+    with torch.no_grad():
+        for _ in range(steps):
+            a, b = controller(obs.y, obs.y_dot, goal.y, obs.mu if nearness else None)
+            obs, diverged = _step(sim, a, b, diverged, nearness)
+            rec.add(obs.state)
+            if on_step is not None:
+                on_step()
+    return rec.trajectory(sim.dt, diverged.cpu())
+
+
+def _coast(sim, rotation, position, steps, rec, on_step) -> Trajectory:
+    """No control: from rest with zero input eq. 1 keeps the body exactly at rest (v' = v x w - eps v
+    = 0), so the trajectory is the initial pose throughout; nothing needs rendering (a test checks this
+    against the rendered loop)."""
+    sim.reset(rotation, position, nearness=False)
+    for _ in range(steps + 1):
+        rec.add(sim.state)
+    if on_step is not None:
+        for _ in range(steps):
+            on_step()
+    return rec.trajectory(sim.dt, torch.zeros(rotation.shape[0], dtype=torch.bool))
+
+
+def final_errors(traj: Trajectory, settle_window_s: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """-> (B,) rotation (deg) and (B,) translation (m) error settled at the end: the largest value over
+    the last ``settle_window_s`` seconds (inf for diverged runs)."""
+    n = max(1, round(settle_window_s / traj.dt) + 1) if traj.dt else 1
+    rot = traj.rot_err_deg[-n:].amax(0)
+    trans = traj.trans_err_m[-n:].amax(0)
+    inf = torch.tensor(float("inf"), dtype=rot.dtype)
+    d = traj.diverged.to(rot.device)
+    return torch.where(d, inf, rot), torch.where(d, inf.to(trans.dtype), trans)
+
+
+def success(traj: Trajectory, rot_deg: float, trans_m: float, settle_window_s: float) -> torch.Tensor:
+    """(B,) bool: not diverged, and both errors stayed within the thresholds over the last window."""
+    rot, trans = final_errors(traj, settle_window_s)
+    return (rot <= rot_deg) & (trans <= trans_m)
+
+
+def settling_time(traj: Trajectory, rot_deg: float, trans_m: float) -> torch.Tensor:
+    """(B,) s: the first time from which both errors stay within the thresholds to the end of the run;
+    NaN if the run ends outside them (or diverged)."""
+    inside = (traj.rot_err_deg <= rot_deg) & (traj.trans_err_m <= trans_m)  # (T, B)
+    # index of the last sample outside, +1; a run inside from t = 0 settles at 0
+    T = inside.shape[0]
+    outside = ~inside
+    idx = torch.arange(T, device=inside.device)[:, None].expand_as(inside)
+    last_out = torch.where(outside, idx, torch.full_like(idx, -1)).amax(0)
+    first_in = last_out + 1
+    t = traj.t.to(inside.device)
+    settled = (first_in < T) & ~traj.diverged.to(inside.device)
+    return torch.where(settled, t[first_in.clamp(max=T - 1)], torch.tensor(float("nan"), dtype=t.dtype))

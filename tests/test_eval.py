@@ -1,0 +1,366 @@
+"""The eval program: closed-loop runs, success and settling, Wilson intervals, the region of attraction
+protocol, summary.json, the CLI, the uncalibrated (permuted-eye) check and torchrun."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from hebbvision import load_config
+from hebbvision.checkpoint import CheckpointError, load_controller
+from hebbvision.cli import eval_main
+from hebbvision.config import ConfigError
+from hebbvision.control import law_from_config
+from hebbvision.evaluation import (
+    EvalSetupError,
+    Level,
+    Trajectory,
+    build_controllers,
+    closed_loop,
+    evaluate,
+    final_errors,
+    initial_poses,
+    settling_time,
+    success,
+    wilson_interval,
+)
+from hebbvision.geometry import DEG, rotation_distance
+from hebbvision.simulator import Simulator, eye_from_config, world_from_config
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "configs" / "smoke.yaml"
+
+
+def smoke(*overrides):
+    return load_config(SMOKE, list(overrides))
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """These runs are small batches: on a busy 2-core machine torch's second thread only waits for a core
+    (measured: 400 PD steps of 3 bodies take 41 s with 2 threads, 3 s with 1)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+# ---- statistics ------------------------------------------------------------------------------------
+def test_wilson_interval_matches_published_and_scipy_values():
+    """Newcombe (1998), Table I, Wilson score method without continuity correction; and scipy's."""
+    from scipy.stats import binomtest
+
+    published = {(81, 263): (0.2553, 0.3662), (15, 148): (0.0624, 0.1605), (0, 20): (0.0, 0.1611),
+                 (1, 29): (0.0061, 0.1718)}  # fmt: skip
+    for (k, n), (lo, hi) in published.items():
+        low, high = wilson_interval(k, n)
+        assert abs(low - lo) < 6e-5 and abs(high - hi) < 6e-5, (k, n, low, high)
+    for k, n in ((0, 16), (3, 16), (8, 16), (16, 16), (7, 41)):
+        ref = binomtest(k, n).proportion_ci(0.95, method="wilson")
+        assert wilson_interval(k, n) == pytest.approx((ref.low, ref.high), abs=1e-12)
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == 1.0
+
+
+def _trajectory(rot, trans, dt=0.1, diverged=None):
+    rot, trans = torch.tensor(rot).T.float(), torch.tensor(trans).T.float()  # (T, B)
+    t = dt * torch.arange(rot.shape[0], dtype=torch.float64)
+    d = torch.zeros(rot.shape[1], dtype=torch.bool) if diverged is None else torch.tensor(diverged)
+    return Trajectory(t, rot, trans, None, None, d)
+
+
+def test_success_and_settling_use_the_settled_error_not_a_crossing():
+    # run 0 settles at t = 0.3 s; run 1 crosses below the thresholds only at the last sample (a lucky
+    # crossing, not settled over the 0.2 s window); run 2 settles in rotation but not translation;
+    # run 3 is inside throughout but diverged (a failure whatever its errors)
+    rot = [[9, 5, 3, 1, 1, 0.5, 0.5], [9, 8, 7, 6, 5, 4, 1], [9, 1, 1, 1, 1, 1, 1], [1, 1, 1, 1, 1, 1, 1]]
+    trans = [
+        [0.5, 0.3, 0.2, 0.05, 0.08, 0.02, 0.01],
+        [0.0] * 7,
+        [0.5, 0.5, 0.4, 0.3, 0.3, 0.3, 0.3],
+        [0.0] * 7,
+    ]
+    traj = _trajectory(rot, trans, diverged=[False, False, False, True])
+    rot_f, trans_f = final_errors(traj, 0.2)
+    assert rot_f[:3].tolist() == pytest.approx([1.0, 5.0, 1.0]) and torch.isinf(rot_f[3])
+    assert trans_f[0] == pytest.approx(0.08)
+    assert success(traj, 2.0, 0.1, 0.2).tolist() == [True, False, False, False]
+    settle = settling_time(traj, 2.0, 0.1)
+    assert settle[0] == pytest.approx(0.3) and settle[1] == pytest.approx(0.6)
+    assert torch.isnan(settle[2]) and torch.isnan(settle[3])
+
+
+# ---- initial conditions ------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def world():
+    return world_from_config(smoke())  # built once: the forest is the slow part of a Simulator
+
+
+@pytest.fixture(scope="module")
+def sim(world):
+    with Simulator(smoke(), world=world) as s:
+        yield s
+
+
+def test_initial_conditions_are_exact_seeded_and_clear(sim):
+    goal = sim.goal()
+    rot_level, trans_level = Level("rotation", 30.0, 0.0), Level("translation", 0.0, 1.5)
+    r, p = initial_poses(sim, goal, rot_level, 32, run_seed=0)
+    angles = rotation_distance(goal.rotation.expand(32, 3, 3), r) / DEG
+    assert torch.allclose(angles, torch.full_like(angles, 30.0), atol=1e-3)
+    assert torch.allclose(p, goal.position.expand(32, 3))
+    # 1.5 m from the forest's goal (1 m above ground): downward starts would be in the ground; they are
+    # redrawn, so every start is in the flight box (z >= 0.3 m), clear by sim.clearance and still exactly
+    # 1.5 m away
+    r, p = initial_poses(sim, goal, trans_level, 64, run_seed=0)
+    assert torch.allclose((p - goal.position).norm(dim=-1), torch.full((64,), 1.5), atol=1e-5)
+    assert bool(sim.clear_of_surfaces(r, p).all())
+    assert float(p[:, 2].min()) >= 0.3 - 1e-6  # nothing under the ground
+    again = initial_poses(sim, goal, trans_level, 64, run_seed=0)
+    other = initial_poses(sim, goal, trans_level, 64, run_seed=1)
+    assert torch.equal(again[1], p) and not torch.allclose(other[1], p)
+
+
+# ---- closed loop ---------------------------------------------------------------------------------------
+def test_pd_law_succeeds_from_a_small_error_and_no_control_does_not(sim):
+    """5 deg and 5 cm off the goal: with the default success criterion (settled within 2 deg and 0.2 m
+    over the last 1 s) the known-geometry PD law succeeds within 4 s, and settles near 1 deg as the paper
+    reports (measured max over 3-4 s: 0.4-1.1 deg); with no control the body stays where it started."""
+    ev = sim.cfg.eval.__class__()  # the defaults, not smoke's tiny run
+    goal = sim.goal()
+    r, p = initial_poses(sim, goal, Level("joint", 5.0, 0.05), 3, run_seed=0)
+    runs = {name: closed_loop(sim, law_from_config(sim.cfg, sim.eye, name), r, p, 4.0, goal=goal)
+            for name in ("pd", "none")}  # fmt: skip
+    for traj in runs.values():  # the same initial conditions for both controllers
+        assert torch.allclose(traj.rot_err_deg[0], torch.full((3,), 5.0), atol=1e-3)
+        assert torch.allclose(traj.trans_err_m[0], torch.full((3,), 0.05), atol=1e-6)
+    pd, none = runs["pd"], runs["none"]
+    rot, trans = final_errors(pd, ev.settle_window)
+    assert bool(success(pd, ev.success_rot_deg, ev.success_trans_m, ev.settle_window).all()), (rot, trans)
+    assert float(rot.max()) < 1.5, rot
+    settle = settling_time(pd, ev.success_rot_deg, ev.success_trans_m)
+    assert bool((settle > 0).all() and (settle < 3.0).all()), settle
+    assert not bool(success(none, ev.success_rot_deg, ev.success_trans_m, ev.settle_window).any())
+    assert torch.allclose(none.rot_err_deg[-1], none.rot_err_deg[0], atol=1e-3)
+    assert float(none.omega.abs().max()) == 0.0 and float(none.v.abs().max()) == 0.0
+
+
+def test_no_control_shortcut_equals_the_rendered_loop(sim):
+    """NoControl is not rendered (eq. 1 from rest with zero input stays at rest): the same errors as the
+    full loop with a zero controller that the shortcut does not recognise."""
+
+    class Zero(torch.nn.Module):
+        def forward(self, y, y_dot, g, mu=None):
+            return torch.zeros(y.shape[0], 3), torch.zeros(y.shape[0], 3)
+
+    goal = sim.goal()
+    r, p = initial_poses(sim, goal, Level("joint", 10.0, 0.2), 3, run_seed=2)
+    fast = closed_loop(sim, law_from_config(sim.cfg, sim.eye, "none"), r, p, 0.2, goal=goal)
+    slow = closed_loop(sim, Zero(), r, p, 0.2, goal=goal)
+    assert torch.equal(fast.rot_err_deg, slow.rot_err_deg) and torch.equal(fast.trans_err_m, slow.trans_err_m)
+    assert torch.equal(fast.v, slow.v)
+
+
+def test_nan_and_runaway_bodies_fail_alone(sim):
+    """Body 0 gets NaN commands, body 1 an absurd torque, body 2 the PD law: 0 and 1 are stopped and
+    marked diverged (failures), body 2 runs exactly as it would alone."""
+    pd = law_from_config(sim.cfg, sim.eye, "pd")
+
+    class Broken(torch.nn.Module):
+        def forward(self, y, y_dot, g, mu=None):
+            tau, f = pd(y, y_dot, g)
+            tau, f = tau.clone(), f.clone()
+            tau[0] = float("nan")
+            tau[1] = 1.0  # N m on a 1 mg fly: ~1e12 rad/s^2
+            return tau, f
+
+    goal = sim.goal()
+    r, p = initial_poses(sim, goal, Level("rotation", 10.0, 0.0), 3, run_seed=3)
+    traj = closed_loop(sim, Broken(), r, p, 0.3, goal=goal)
+    alone = closed_loop(sim, pd, r[2:], p[2:], 0.3, goal=goal)
+    assert traj.diverged.tolist() == [True, True, False]
+    assert not bool(success(traj, 180.0, 100.0, 0.1)[:2].any())
+    assert torch.isfinite(traj.rot_err_deg).all() and torch.isfinite(traj.trans_err_m).all()
+    torch.testing.assert_close(traj.rot_err_deg[:, 2], alone.rot_err_deg[:, 0], atol=1e-4, rtol=0)
+
+
+# ---- controllers and config --------------------------------------------------------------------------
+def test_bad_controller_name_and_bad_levels_are_clear_errors():
+    cfg = smoke("--eval.controllers", "[pd, warp-drive]")
+    with pytest.raises(EvalSetupError, match=r"warp-drive.*available: checkpoint.*photometric"):
+        build_controllers(cfg, eye_from_config(cfg))
+    cfg = smoke("--eval.controllers", "[flow]")
+    with pytest.raises(EvalSetupError, match="first-order"):
+        build_controllers(cfg, eye_from_config(cfg))
+    with pytest.raises(ConfigError, match=r"rot_levels_deg.*success_rot_deg"):
+        smoke("--eval.rot_levels_deg", "[1.0, 10.0]")
+    assert eval_main(["--config", str(SMOKE), "--eval.controllers", "[nope]", "--out", "/nonexistent/x"]) == 2
+
+
+# ---- the program: checkpoints, CLI, permuted eye, torchrun -----------------------------------------
+def command(args):
+    return [sys.executable, *args], {"cwd": ROOT, "env": {**os.environ, "OMP_NUM_THREADS": "1"}}
+
+
+def run(args):
+    cmd, kw = command(args)
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600, **kw)
+
+
+# smoke's bootstrap with only the final TensorBoard log and checkpoint, force episodes in the main world
+FAST_TRAIN = [
+    "--bootstrap.log_every",
+    "100",
+    "--bootstrap.checkpoint_every",
+    "100",
+    "--bootstrap.force_worlds",
+    "main",
+]
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory):
+    """Smoke bootstraps with the fly's eye and with the same eye in a permuted order (uncalibrated), run
+    side by side (each is mostly one core's work)."""
+    base = tmp_path_factory.mktemp("boot")
+    procs = {}
+    for name, extra in (("plain", []), ("permuted", ["--eye.permute_seed", "3"])):
+        cmd, kw = command(["train.py", "--config", str(SMOKE), *extra, *FAST_TRAIN, "--out", str(base / name),
+                           "--progress", "false"])  # fmt: skip
+        pipes = {"stdout": subprocess.DEVNULL, "stderr": subprocess.PIPE}
+        procs[name] = subprocess.Popen(cmd, text=True, **pipes, **kw)
+    for proc in procs.values():
+        _, err = proc.communicate(timeout=600)
+        assert proc.returncode == 0, err[-3000:]
+    return {name: base / name / "checkpoint.safetensors" for name in procs}
+
+
+@pytest.fixture(scope="module")
+def cli_run(checkpoints, tmp_path_factory):
+    """The CLI end to end on smoke, with a checkpoint and no --config (its stored config is the base)."""
+    out = tmp_path_factory.mktemp("ev") / "one"
+    proc = run(["eval.py", "--checkpoint", str(checkpoints["plain"]), "--sim.batch_size", "8",
+                "--out", str(out), "--progress", "false"])  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, proc
+
+
+def test_cli_writes_summary_figures_and_tensorboard(cli_run, checkpoints):
+    out, proc = cli_run
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["controllers"]) == {"hebbian", "pd", "photometric", "none"}
+    for entry in summary["controllers"].values():
+        for key in ("median_final_rot_err_deg", "median_final_trans_err_m", "median_settling_time_s"):
+            assert key in entry
+        levels = entry["success_rate"]
+        assert [e["level"] for e in levels["rotation"]] == [5.0, 60.0]
+        assert [e["level"] for e in levels["joint"]] == [[10.0, 0.3]]
+        for e in levels["rotation"] + levels["translation"] + levels["joint"]:
+            assert e["trials"] == 3 and 0 <= e["ci_low"] <= e["success_rate"] <= e["ci_high"] <= 1
+    ident = summary["controllers"]["hebbian"]["checkpoint"]
+    import hashlib
+
+    assert ident["sha256"] == hashlib.sha256(checkpoints["plain"].read_bytes()).hexdigest()
+    assert ident["kind"] == "hebbian" and ident["eye_identity"] == summary["eye"]["identity"]
+    assert (
+        summary["config"]["sim"]["batch_size"] == 8
+        and summary["config"]["bootstrap"]["checkpoint_every"] == 100
+    )
+    assert (out / "config.yaml").exists() and any((out / "tb").iterdir())
+    assert {p.name for p in (out / "figures").iterdir()} == {
+        "convergent_example.png",
+        "region_of_attraction.png",
+    }
+    assert "summary.json" in proc.stdout and "tensorboard --logdir" in proc.stderr
+    none = summary["controllers"]["none"]
+    assert none["overall_success_rate"] == 0.0  # every level lies outside the success region
+
+
+def test_wrong_eye_checkpoint_is_refused_and_nothing_is_lost(checkpoints, tmp_path):
+    out = tmp_path / "kept"
+    out.mkdir()
+    (out / "summary.json").write_text("{}")
+    argv = ["--config", str(SMOKE), "--checkpoint", str(checkpoints["permuted"]), "--out", str(out)]
+    assert eval_main(argv) == 2
+    assert (out / "summary.json").read_text() == "{}" and not (out / "config.yaml").exists()
+    with pytest.raises(CheckpointError, match="identity"):
+        load_controller(checkpoints["permuted"], eye=eye_from_config(smoke()))
+
+
+def test_permuted_eye_checkpoint_evaluates_like_the_plain_one(checkpoints, world):
+    """The uncalibrated check: bootstrapped on a permuted eye and flown with that eye, the learned law
+    gives the same closed-loop errors as the one learned and flown with the eye in its own order (the
+    same physics; only the order of the ommatidia, and so float rounding, differs)."""
+    trajs = {}
+    for name, extra in (("plain", []), ("permuted", ["--eye.permute_seed", "3"])):
+        with Simulator(smoke(*extra), world=world) as s:
+            goal = s.goal()
+            r, p = initial_poses(s, goal, Level("joint", 10.0, 0.2), 4, run_seed=0)
+            trajs[name] = closed_loop(s, load_controller(checkpoints[name], eye=s.eye), r, p, 1.0, goal=goal)
+    a, b = trajs["plain"], trajs["permuted"]
+    assert a.diverged.tolist() == b.diverged.tolist() == [False] * 4
+    scale = float(a.omega.abs().max())
+    assert scale > 1e-4  # the (smoke-sized, weak) learned law does turn the bodies
+    # measured differences: 5e-4 of the angular velocity, 3e-6 deg, 6e-8 m
+    torch.testing.assert_close(b.omega, a.omega, atol=1e-2 * scale, rtol=0)
+    torch.testing.assert_close(b.rot_err_deg, a.rot_err_deg, atol=1e-3, rtol=0)
+    torch.testing.assert_close(b.trans_err_m, a.trans_err_m, atol=1e-5, rtol=0)
+
+
+def test_torchrun_two_processes_match_one(cli_run, checkpoints):
+    """Work items (controller, batch) split over 2 gloo ranks, results gathered to rank 0: the summary
+    numbers of one process."""
+    out_one, _ = cli_run
+    out = out_one.parent / "two"
+    proc = run(["-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "eval.py",
+                "--checkpoint", str(checkpoints["plain"]), "--sim.batch_size", "8", "--out", str(out),
+                "--progress", "false"])  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    one = json.loads((out_one / "summary.json").read_text())
+    two = json.loads((out / "summary.json").read_text())
+    assert two["world_size"] == 2 and one["world_size"] == 1
+    for label, entry in one["controllers"].items():
+        other = two["controllers"][label]
+        assert other["success_rate"] == entry["success_rate"], label
+        assert other["example"] == entry["example"], label
+
+
+def _mesh_file(path, with_box: bool):
+    """A 6 m room (an icosphere seen from inside, smoothly shaded by vertex colours), optionally with a
+    0.4 m box at its centre, written as PLY."""
+    import numpy as np
+    import trimesh
+
+    room = trimesh.creation.icosphere(subdivisions=4, radius=6.0)
+    d = room.vertices / 6.0
+    lum = 0.5 + 0.3 * d[:, 0] * d[:, 1] + 0.15 * d[:, 2]
+    grey = np.round(255 * lum).astype(np.uint8)
+    room.visual.vertex_colors = np.c_[grey, grey, grey, np.full_like(grey, 255)]
+    parts = [room]
+    if with_box:
+        box = trimesh.creation.box(extents=[0.4, 0.4, 0.4])
+        box.visual.vertex_colors = [80, 80, 80, 255]
+        parts.append(box)
+    trimesh.util.concatenate(parts).export(path)
+    return path
+
+
+def test_a_mesh_file_is_evaluated_and_a_goal_inside_an_object_is_refused(tmp_path):
+    """Any mesh: the goal is its bounding-box centre unless eval.goal_position says otherwise; a goal
+    inside (or touching) an object is refused with the option to fix it."""
+    common = ["--world.name", "mesh", "--eval.controllers", "[pd, none]", "--eval.trials", "2",
+              "--eval.rot_levels_deg", "[10.0]", "--eval.trans_levels_m", "[0.5]", "--eval.joint_levels",
+              "[]", "--eval.duration", "0.3", "--eval.settle_window", "0.1"]  # fmt: skip
+    boxed = _mesh_file(tmp_path / "boxed.ply", with_box=True)
+    # the default goal, the bounding-box centre, is inside the box
+    with pytest.raises(EvalSetupError, match=r"the goal .* of world 'boxed' .*eval\.goal_position"):
+        evaluate(smoke(*common, "--world.path", str(boxed)), tmp_path / "boxed", progress=False)
+    assert not (tmp_path / "boxed").exists()
+    moved = smoke(*common, "--world.path", str(boxed), "--eval.goal_position", "[2.0, 0.0, 0.5]")
+    summary = evaluate(moved, tmp_path / "moved", progress=False)
+    assert summary["world"]["goal_position"] == pytest.approx([2.0, 0.0, 0.5])
+    assert summary["controllers"]["pd"]["success_rate"]["translation"][0]["trials"] == 2
+    assert (tmp_path / "moved" / "summary.json").exists()
