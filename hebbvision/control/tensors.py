@@ -113,8 +113,9 @@ class GeometricTensor(ControlTensor):
         if weights is not None:
             w = w * weights
         o = (self.operator(y) @ y.T.contiguous()).reshape(3, self.n, -1)  # [k, v, b] = (O y)^k_v
-        # a batched (1 x n) @ (n x 3) per body: einsum's path for this layout is 3-5x slower
-        return torch.bmm(w[:, None, :], o.permute(2, 1, 0))[:, 0]
+        # an elementwise product and a sum in o's own layout: einsum's path for it was 3-5x slower, and
+        # bmm over a permuted view takes a slow path on busy cores (5 s instead of 10 ms, measured)
+        return (o * w.T[None]).sum(1).T
 
     def dense(self) -> torch.Tensor:
         """(n, 3, n) T[u, k, v] = w_v O[k, v, u] materialized (for comparison with learned tensors)."""
