@@ -35,6 +35,7 @@ __all__ = [
     "build_parser",
     "config_from_dict",
     "config_to_dict",
+    "config_yaml",
     "load_config",
     "save_config",
 ]
@@ -596,12 +597,16 @@ def _parse_raising(parser, argv):
         raise ConfigError(f"{err} (every key and its type: hebbvision-train --help)") from None
 
 
+def config_yaml(cfg: Config) -> str:
+    """The resolved config as YAML, sections in ``Config``'s order (run dirs, checkpoints, TensorBoard)."""
+    return yaml.safe_dump(config_to_dict(cfg), sort_keys=False)
+
+
 def save_config(cfg: Config, path: str | os.PathLike) -> Path:
     """Write the resolved config as YAML atomically (temp file + rename); returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = yaml.safe_dump(config_to_dict(cfg), sort_keys=False)
-    atomic_write_text(path, text)
+    atomic_write_text(path, config_yaml(cfg))
     return path
 
 

@@ -19,9 +19,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
-from ..config import atomic_write_text, config_to_dict, save_config
+from ..config import atomic_write_text, config_to_dict, config_yaml, save_config
 from ..learning.train import distributed as _distributed
 from .controllers import EvalSetupError, build_controllers
 from .roa import KINDS, Level, initial_poses, level_stats, levels_from_config
@@ -246,7 +245,7 @@ def _write(out: Path, cfg, summary: dict, examples: dict) -> None:
     (out / "figures").mkdir(parents=True, exist_ok=True)
     world = summary["world"]["name"]
     writer = SummaryWriter(str(out / "tb"))
-    writer.add_text("config", "```yaml\n" + yaml.safe_dump(config_to_dict(cfg), sort_keys=False) + "\n```")
+    writer.add_text("config", "```yaml\n" + config_yaml(cfg) + "\n```")
     title = f"{world}: from {ev.example_rot_deg:g} deg and {ev.example_trans_m:g} m"
     figures = {
         "convergent_example": convergent_figure(examples, ev.success_rot_deg, ev.success_trans_m, title),

@@ -9,10 +9,8 @@ import os
 import time
 from pathlib import Path
 
-import yaml
-
 from ..checkpoint import CheckpointError, library_versions, load_checkpoint, save_checkpoint
-from ..config import ConfigError, atomic_write_text, config_to_dict
+from ..config import ConfigError, atomic_write_text, config_yaml
 from ..simulator import Simulator
 from .backprop import make_learner
 from .bootstrap import HeldOut, known_geometry_cosines
@@ -40,7 +38,7 @@ def save_backprop_checkpoint(path: Path, learner, seconds: float, extra: dict, t
         "n": sim.eye.n,
         "eye_name": sim.eye.name,
         "eye_identity": sim.eye.identity(),
-        "config": yaml.safe_dump(config_to_dict(cfg), sort_keys=False),
+        "config": config_yaml(cfg),
         "calibration": {"c_a": t["c_a"], "c_b": t["c_b"]},
         "gains": {"k_p": cfg.control.k_p, "k_d": cfg.control.k_d},
         "optimizer": cfg.backprop.optimizer,
@@ -111,7 +109,7 @@ def train_backprop(
     writer = SummaryWriter(str(out / "tb"))
     from ..tb import eye_image
 
-    writer.add_text("config", "```yaml\n" + yaml.safe_dump(config_to_dict(cfg), sort_keys=False) + "\n```")
+    writer.add_text("config", "```yaml\n" + config_yaml(cfg) + "\n```")
     writer.add_image(
         "eye/goal_view", eye_image(sim.eye, sim.goal().y, title="goal image"), 0, dataformats="HWC"
     )

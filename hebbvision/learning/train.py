@@ -9,10 +9,9 @@ import time
 from pathlib import Path
 
 import torch
-import yaml
 
 from ..checkpoint import library_versions, load_checkpoint, save_checkpoint
-from ..config import atomic_write_text, config_to_dict
+from ..config import atomic_write_text, config_yaml
 from ..simulator import Simulator
 from .bootstrap import Bootstrapper, HeldOut, prop9_correlations
 
@@ -79,7 +78,7 @@ def _checkpoint(
         "n": boot.sim.eye.n,
         "eye_name": boot.sim.eye.name,
         "eye_identity": boot.sim.eye.identity(),
-        "config": yaml.safe_dump(config_to_dict(cfg), sort_keys=False),
+        "config": config_yaml(cfg),
         "calibration": {"c_a": tensors["c_a"], "c_b": tensors["c_b"]},
         "gains": {"k_p": cfg.control.k_p, "k_d": cfg.control.k_d},
         "samples": {"M": float(acc.M_weight), "N": float(acc.N_weight), "y": float(acc.y_weight)},
@@ -160,9 +159,7 @@ def train(
     if writer is not None:
         from ..tb import eye_image
 
-        writer.add_text(
-            "config", "```yaml\n" + yaml.safe_dump(config_to_dict(cfg), sort_keys=False) + "\n```"
-        )
+        writer.add_text("config", "```yaml\n" + config_yaml(cfg) + "\n```")
         writer.add_image(
             "eye/goal_view", eye_image(sim.eye, sim.goal().y, title="goal image"), 0, dataformats="HWC"
         )
