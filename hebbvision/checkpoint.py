@@ -116,7 +116,8 @@ def load_controller(
 
     ``eye``: the eye it will see through; if given, its identity must be the checkpoint's (same
     directions in the same order), else the error names both. Without it the check is skipped.
-    ``precision``: "float32" or "bfloat16" for the contraction (default: the stored control.precision).
+    ``precision``: "auto", "float32" or "bfloat16" for the contraction (default: the stored
+    control.precision; "auto" is resolved for ``device`` when the law is built).
     """
     import yaml
 
@@ -138,7 +139,12 @@ def load_controller(
         stored.setdefault("control", {})["precision"] = precision
     cfg = config_from_dict(stored)
     ctrl = learned_controller(
-        tensors["A"], tensors["B"], cfg, name=meta.get("kind", "learned"), y_offset=tensors.get("y_offset")
+        tensors["A"],
+        tensors["B"],
+        cfg,
+        name=meta.get("kind", "learned"),
+        y_offset=tensors.get("y_offset"),
+        device=device,
     )
     ctrl.checkpoint_meta = meta
     return ctrl.to(device)

@@ -61,6 +61,19 @@ def test_bfloat16_contraction_stays_close_to_float32():
     assert rel < 0.02
 
 
+def test_precision_auto_picks_bfloat16_only_where_it_is_native():
+    """control.precision: explicit names map to their dtype; auto is bfloat16 exactly where this CPU
+    has a native bfloat16 product (AMX or AVX512-BF16), float32 on devices without one."""
+    from hebbvision.control import compute_dtype
+
+    assert compute_dtype("float32") is torch.float32 and compute_dtype("bfloat16") is torch.bfloat16
+    native = torch.backends.mkldnn.is_available() and (
+        torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported()
+    )
+    assert compute_dtype("auto", "cpu") is (torch.bfloat16 if native else torch.float32)
+    assert compute_dtype("auto", "meta") is torch.float32
+
+
 def test_pd_law_is_eq8():
     eye = get_eye("icosphere", subdivisions=2)
     law = make_law("pd", eye, k_p=1.3, k_d=0.4, alpha=0.25, inertia_norm=2.0, mass=3.0)

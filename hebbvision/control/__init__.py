@@ -13,7 +13,7 @@ from .laws import (
     translation_tensor,
 )
 from .photometric import PhotometricServo, interaction_matrix
-from .tensors import ControlTensor, DenseTensor, GeometricTensor
+from .tensors import ControlTensor, DenseTensor, GeometricTensor, compute_dtype
 
 __all__ = [
     "ORDER",
@@ -26,6 +26,7 @@ __all__ = [
     "TensorController",
     "alpha_range",
     "available_laws",
+    "compute_dtype",
     "contrast_matrix",
     "contrast_report",
     "hessian_check",

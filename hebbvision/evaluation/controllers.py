@@ -51,7 +51,8 @@ def checkpoint_identity(path, meta: dict) -> dict:
 def _learned(cfg, eye, path) -> tuple[nn.Module, dict]:
     from ..checkpoint import load_controller
 
-    module = load_controller(path, eye=eye, device=cfg.run.device)  # CheckpointError on another eye
+    # CheckpointError on another eye; the contraction's precision is this evaluation's (control.precision)
+    module = load_controller(path, eye=eye, device=cfg.run.device, precision=cfg.control.precision)
     meta = module.checkpoint_meta
     order = getattr(module, "order", cfg.dynamics.order)
     if order != cfg.dynamics.order:

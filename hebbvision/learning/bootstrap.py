@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ..control import DenseTensor, Gains, TensorController, law_from_config
+from ..control import DenseTensor, Gains, TensorController, compute_dtype, law_from_config
 from ..dynamics import BodyState
 from ..geometry import DEG, quat_to_matrix, random_poses_around, se3_exp
 from .calibration import Reservoir, calibration_factor
@@ -127,9 +127,11 @@ def learned_controller(
     name: str = "bootstrapped",
     y_offset: torch.Tensor | None = None,
     trainable: bool = False,
+    device: str | torch.device | None = None,
 ):
     """The tensor controller with learned, calibrated tensors (n, 3, n) and the config's gains
-    (``trainable``: the tensors are ``nn.Parameter``s, for the backprop comparison).
+    (``trainable``: the tensors are ``nn.Parameter``s, for the backprop comparison; ``device``: where it
+    will run, default ``run.device``, which resolves ``control.precision: auto``).
 
     Calibrated tensors estimate velocities in physical units, so the body scales are ||I|| and m
     (second order) or 1 and 1 (first order), without alpha: the learned law approximates
@@ -139,7 +141,7 @@ def learned_controller(
     inertia_norm = d.body_params().inertia_norm
     second = d.order == "second"
     gains = Gains(c.k_p, c.k_d if second else 0.0, inertia_norm if second else 1.0, d.mass if second else 1.0)
-    compute = getattr(torch, c.precision)
+    compute = compute_dtype(c.precision, cfg.run.device if device is None else device)
     return TensorController(
         DenseTensor(a_tensor.float(), trainable, compute_dtype=compute),
         DenseTensor(b_tensor.float(), trainable, compute_dtype=compute),
