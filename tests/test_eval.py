@@ -275,6 +275,8 @@ def test_cli_writes_summary_figures_and_tensorboard(cli_run, checkpoints):
         "region_of_attraction.png",
     }
     assert "summary.json" in proc.stdout and "tensorboard --logdir" in proc.stderr
+    table = (out / "results.md").read_text().splitlines()
+    assert [line.split(" | ")[1] for line in table[2:]] == ["hebbian", "pd", "photometric", "none"]
     none = summary["controllers"]["none"]
     assert none["overall_success_rate"] == 0.0  # every level lies outside the success region
 

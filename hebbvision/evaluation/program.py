@@ -240,6 +240,7 @@ def _write(out: Path, cfg, summary: dict, examples: dict) -> None:
 
     from ..tb import figure_image
     from .figures import convergent_figure, roa_figure
+    from .table import markdown_table
 
     ev = cfg.eval
     (out / "figures").mkdir(parents=True, exist_ok=True)
@@ -273,8 +274,11 @@ def _write(out: Path, cfg, summary: dict, examples: dict) -> None:
             for i, e in enumerate(entries):
                 writer.add_scalar(f"roa/{kind}/{label}", e["success_rate"], i)
         writer.add_scalar(f"eval/overall_success_rate/{label}", entry["overall_success_rate"], 0)
+    table = markdown_table([summary])
+    writer.add_text("results", table)  # TensorBoard renders Markdown tables in its text tab
     writer.add_text("summary", "```json\n" + json.dumps(_brief(summary), indent=2) + "\n```")
     writer.close()
+    atomic_write_text(out / "results.md", table + "\n")
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
 
 
