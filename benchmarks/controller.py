@@ -1,7 +1,8 @@
 """Cost of the control laws per batch vs rendering the same batch; prints one JSON line.
 
-B = 256 images of the 1,398-ommatidia eye: the dense learned law (two n x 3 x n tensors, eq. 10),
-the same in bfloat16 (control.precision), the sparse known-geometry PD law, and
+B = 256 images of the 1,398-ommatidia eye: the dense learned law (two n x 3 x n tensors, eq. 10) in
+float32 and in bfloat16 (``control.precision``; the default, auto, is bfloat16 where native: then the
+first and the bfloat16 line coincide in dtype), the sparse known-geometry PD law, and
 rendering B = 256 views of the forest (K = 1 and K = 7, embree-mp).
 Target (issue 4): the dense law for B = 256 costs less than rendering B = 256 views.
 """
@@ -15,7 +16,7 @@ import torch
 from timing import best_seconds
 
 from hebbvision import load_config
-from hebbvision.control import DenseTensor, law_from_config
+from hebbvision.control import DenseTensor, compute_dtype, law_from_config
 from hebbvision.learning import learned_controller
 from hebbvision.simulator import Simulator
 
@@ -34,15 +35,16 @@ def main() -> None:
     gen = torch.Generator().manual_seed(1)
     y, y_dot = torch.rand(256, n, generator=gen), torch.randn(256, n, generator=gen)
     a, b = (1e-3 * torch.randn(n, 3, n, generator=gen) for _ in range(2))
-    dense = learned_controller(a, b, cfg)
-    assert isinstance(dense.A, DenseTensor)
+    dense = learned_controller(a, b, load_config("configs/forest.yaml", ["--control.precision", "float32"]))
+    assert isinstance(dense.A, DenseTensor) and dense.A.compute_dtype is torch.float32
     pd = law_from_config(cfg, eye, "pd")
     result["dense_law_ms"] = round(1e3 * best_seconds(lambda: dense(y, y_dot, goal.y)), 2)
     bf16 = learned_controller(a, b, load_config("configs/forest.yaml", ["--control.precision", "bfloat16"]))
     result["dense_law_bfloat16_ms"] = round(1e3 * best_seconds(lambda: bf16(y, y_dot, goal.y)), 2)
+    result["default_precision"] = str(compute_dtype(cfg.control.precision, cfg.run.device))
     result["geometric_pd_law_ms"] = round(1e3 * best_seconds(lambda: pd(y, y_dot, goal.y)), 2)
     flops = 2 * 2 * 256 * 3 * n * n
-    result["dense_law_gflops"] = round(flops / (result["dense_law_ms"] * 1e-3) / 1e9, 1)
+    result["dense_law_gflops"] = round(flops / (result["dense_law_ms"] * 1e-3) / 1e9, 1)  # float32
     for k in (1, 7):
         result[f"dense_over_render_K{k}"] = round(result["dense_law_ms"] / result[f"render_K{k}_ms"], 3)
     result["target"] = "dense_law_ms < render_ms (default optics K = 7)"

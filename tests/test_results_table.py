@@ -5,11 +5,14 @@ import json
 
 import pytest
 
-from hebbvision.evaluation.table import basin_extent, main, markdown_table
+from hebbvision.evaluation.table import basin_extent, main, markdown_table, merged_success_rates
 
 
 def _levels(rates, values):
-    return [{"level": v, "success_rate": r} for v, r in zip(values, rates, strict=True)]
+    return [
+        {"level": v, "success_rate": r, "ci_low": max(0.0, r - 0.2), "ci_high": min(1.0, r + 0.2)}
+        for v, r in zip(values, rates, strict=True)
+    ]
 
 
 def _summary(world="forest", seed=0, rot_rates=(1.0, 0.6, 0.0, 0.8)):
@@ -54,6 +57,8 @@ def test_table_rows_merge_and_refuse_other_initial_conditions():
     lines = table.splitlines()
     assert len(lines) == 2 + 2  # header, rule, pd once (repeated summary skipped), backprop
     assert "| forest | pd | 0.50 (4/8) | 10° | – | 5 + 0.25 | 0.46° | 10.9 cm | 3.7 s |" in lines
+    merged = merged_success_rates([a, b, a])
+    assert list(merged) == ["forest"] and list(merged["forest"]) == ["pd", "backprop"]
     with pytest.raises(ValueError, match=r"run\.seed"):
         markdown_table([a, _summary(seed=1)])
     assert len(markdown_table([a, _summary(world="house", seed=1)]).splitlines()) == 4
@@ -63,8 +68,9 @@ def test_cli_names_a_file_that_is_not_a_summary(tmp_path, capsys):
     good, bad = tmp_path / "summary.json", tmp_path / "notes.txt"
     good.write_text(json.dumps(_summary()))
     bad.write_text("not json")
-    main([str(good)])
+    main([str(good), "--figures", str(tmp_path / "figs")])
     assert "| forest | pd |" in capsys.readouterr().out
+    assert (tmp_path / "figs" / "forest_region_of_attraction.png").stat().st_size > 0
     with pytest.raises(SystemExit):
         main([str(good), str(bad)])
     assert "notes.txt: not a readable summary.json" in capsys.readouterr().err

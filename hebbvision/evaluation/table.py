@@ -1,6 +1,7 @@
 """The results table of one or more evaluations, as Markdown: one row per world and controller.
 
-    python -m hebbvision.evaluation.table runs/forest/eval/summary.json runs/house/eval/summary.json
+    python -m hebbvision.evaluation.table runs/forest/eval/summary.json runs/house/eval/summary.json \
+        [--figures DIR]      # also DIR/<world>_region_of_attraction.png of the merged controllers
 
 Reads ``summary.json`` files of ``hebbvision-eval`` and prints, per controller: its overall success rate,
 the extent of its region of attraction in rotation, in translation and jointly (the largest level up to
@@ -15,9 +16,10 @@ controller (or checkpoint) already listed for a world is not repeated.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
-__all__ = ["basin_extent", "markdown_table", "rows"]
+__all__ = ["basin_extent", "markdown_table", "merged_success_rates", "rows"]
 
 # the keys of summary["config"] that fix the initial conditions and the success test of a run
 _SAME = ("eval", "run.seed", "world", "eye", "dynamics")
@@ -76,34 +78,58 @@ def _cm(metres):
     return None if metres is None else 100 * metres
 
 
-def markdown_table(summaries: list[dict], threshold: float = 0.5) -> str:
-    """The Markdown table of ``summaries`` (see the module docstring); raises ValueError when two
-    summaries of one world were not run on the same initial conditions."""
+def _distinct(summaries: list[dict]) -> list[dict]:
+    """The summaries with each controller (law or checkpoint) kept once per world, after checking that
+    the summaries of one world share their initial conditions (ValueError if not)."""
+    _check_same_runs(summaries)
+    out, seen = [], set()
+    for s in summaries:
+        kept = {}
+        for label, entry in s["controllers"].items():
+            key = (s["world"]["name"], label, (entry.get("checkpoint") or {}).get("sha256"))
+            if key not in seen:  # the same law (or checkpoint) on the same runs: listed once
+                seen.add(key)
+                kept[label] = entry
+        out.append({**s, "controllers": kept})
+    return out
+
+
+def merged_success_rates(summaries: list[dict]) -> dict[str, dict[str, dict]]:
+    """world -> controller label -> its ``success_rate`` (per kind of level), merged over summaries."""
+    worlds: dict[str, dict] = {}
+    for s in _distinct(summaries):
+        worlds.setdefault(s["world"]["name"], {}).update(
+            {label: entry["success_rate"] for label, entry in s["controllers"].items()}
+        )
+    return worlds
+
+
+def _check_same_runs(summaries: list[dict]) -> None:
     first: dict[str, dict] = {}
     for s in summaries:
         world = s["world"]["name"]
-        if world in first:
-            for key in _SAME:
-                if _setting(s, key) != _setting(first[world], key):
-                    raise ValueError(
-                        f"two summaries of world {world!r} differ in {key!r}: their runs did not start from "
-                        "the same initial conditions; evaluate them with the same config (and seed)"
-                    )
-        else:
+        if world not in first:
             first[world] = s
+            continue
+        for key in _SAME:
+            if _setting(s, key) != _setting(first[world], key):
+                raise ValueError(
+                    f"two summaries of world {world!r} differ in {key!r}: their runs did not start from "
+                    "the same initial conditions; evaluate them with the same config (and seed)"
+                )
+
+
+def markdown_table(summaries: list[dict], threshold: float = 0.5) -> str:
+    """The Markdown table of ``summaries`` (see the module docstring); raises ValueError when two
+    summaries of one world were not run on the same initial conditions."""
     header = (
         "| world | controller | success (all levels) | rotation basin | translation basin | joint basin "
         "| median final rotation error | median final translation error | median settling time |\n"
         "|---|---|---|---|---|---|---|---|---|"
     )
-    lines, seen = [header], set()
-    for s in summaries:
-        for r, entry in zip(rows(s, threshold), s["controllers"].values(), strict=True):
-            checkpoint = entry.get("checkpoint") or {}
-            key = (r["world"], r["controller"], checkpoint.get("sha256"))
-            if key in seen:  # the same law (or checkpoint) on the same runs: listed once
-                continue
-            seen.add(key)
+    lines = [header]
+    for s in _distinct(summaries):
+        for r in rows(s, threshold):
             lines.append(
                 f"| {r['world']} | {r['controller']} | {r['success']} "
                 f"| {_cell(r['rotation_basin_deg'], '{:g}°')} "
@@ -126,6 +152,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--threshold", type=float, default=0.5, help="success rate a level needs to count as inside the basin"
     )
+    parser.add_argument("--figures", type=Path, help="also draw DIR/<world>_region_of_attraction.png")
     args = parser.parse_args(argv)
     loaded = []
     for path in args.summaries:
@@ -135,10 +162,25 @@ def main(argv: list[str] | None = None) -> None:
             parser.exit(2, f"error: {path}: not a readable summary.json of hebbvision-eval ({err})\n")
     try:
         print(markdown_table(loaded, args.threshold))
+        if args.figures is not None:
+            _draw(merged_success_rates(loaded), args.figures)
     except KeyError as err:
         parser.exit(2, f"error: a summary lacks the key {err}: pass summary.json files of hebbvision-eval\n")
     except ValueError as err:
         parser.exit(2, f"error: {err}\n")
+
+
+def _draw(worlds: dict[str, dict], out: Path) -> None:
+    from PIL import Image
+
+    from ..tb import figure_image
+    from .figures import roa_figure
+
+    out.mkdir(parents=True, exist_ok=True)
+    for world, stats in worlds.items():
+        path = out / f"{world}_region_of_attraction.png"
+        Image.fromarray(figure_image(roa_figure(stats, f"{world}: region of attraction"))).save(path)
+        print(f"figure: {path}", file=sys.stderr)
 
 
 if __name__ == "__main__":
