@@ -170,6 +170,9 @@ def main(argv: list[str] | None = None) -> None:
         parser.exit(2, f"error: {err}\n")
 
 
+_FIGURE_ORDER = {"hebbian": 0, "backprop": 1, "pd": 2, "photometric": 3, "none": 5}
+
+
 def _draw(worlds: dict[str, dict], out: Path) -> None:
     from PIL import Image
 
@@ -178,6 +181,8 @@ def _draw(worlds: dict[str, dict], out: Path) -> None:
 
     out.mkdir(parents=True, exist_ok=True)
     for world, stats in worlds.items():
+        # one order (hence one colour per controller) in every world's figure: learned, known, none last
+        stats = dict(sorted(stats.items(), key=lambda item: _FIGURE_ORDER.get(item[0].split("-")[0], 4)))
         path = out / f"{world}_region_of_attraction.png"
         Image.fromarray(figure_image(roa_figure(stats, f"{world}: region of attraction"))).save(path)
         print(f"figure: {path}", file=sys.stderr)
