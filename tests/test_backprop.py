@@ -166,7 +166,8 @@ def test_checkpoint_loads_as_the_trained_module_and_resume_is_exact(tmp_path):
             torch.testing.assert_close(resumed.parameters()[name], param, rtol=0, atol=0)
         # load_controller rebuilds the very module that was trained (policy) or formed (model)
         save_backprop_checkpoint(path, straight, 2.0, {})
-        loaded = load_controller(path, eye=sim.eye)
+        # float32: the trained module's own dtype (precision auto would pick bfloat16 on AMX CPUs)
+        loaded = load_controller(path, eye=sim.eye, precision="float32")
         assert loaded.checkpoint_meta["kind"] == "backprop" and loaded.checkpoint_meta["recipe"] == recipe
         gen = torch.Generator().manual_seed(0)
         y, y_dot = torch.rand(4, sim.eye.n, generator=gen), torch.randn(4, sim.eye.n, generator=gen)
