@@ -142,6 +142,7 @@ def test_checkpoint_loads_as_the_trained_module_and_resume_is_exact(tmp_path):
         "--sim.batch_size", "16",
         "--backprop.steps_per_batch", "3",
         "--backprop.minibatch", "32",
+        "--control.precision", "float32",  # the trained module's own dtype: the round trip must be exact
     )  # fmt: skip
     sim = Simulator(cfg)
     for recipe in ("policy", "model"):
@@ -166,8 +167,7 @@ def test_checkpoint_loads_as_the_trained_module_and_resume_is_exact(tmp_path):
             torch.testing.assert_close(resumed.parameters()[name], param, rtol=0, atol=0)
         # load_controller rebuilds the very module that was trained (policy) or formed (model)
         save_backprop_checkpoint(path, straight, 2.0, {})
-        # float32: the trained module's own dtype (precision auto would pick bfloat16 on AMX CPUs)
-        loaded = load_controller(path, eye=sim.eye, precision="float32")
+        loaded = load_controller(path, eye=sim.eye)
         assert loaded.checkpoint_meta["kind"] == "backprop" and loaded.checkpoint_meta["recipe"] == recipe
         gen = torch.Generator().manual_seed(0)
         y, y_dot = torch.rand(4, sim.eye.n, generator=gen), torch.randn(4, sim.eye.n, generator=gen)
