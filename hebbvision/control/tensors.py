@@ -51,9 +51,10 @@ class DenseTensor(ControlTensor):
     """T (n, 3, n) held as a buffer (``trainable=False``) or an ``nn.Parameter`` (backprop).
 
     ``compute_dtype=torch.bfloat16`` runs the (B, n) @ (n, 3n) product in bfloat16 with float32
-    accumulation (the tensor's bfloat16 copy is cached until the tensor changes): on CPUs with AMX or
-    AVX512-BF16, and on recent GPUs, several times faster than float32, at ~0.4 % rounding per entry
-    (tests bound the command's error). Trainable tensors always use their own dtype.
+    accumulation (a frozen tensor's product matrix, in the compute dtype, is cached until the tensor
+    changes): on CPUs with AMX or AVX512-BF16, and on recent GPUs, several times faster than float32,
+    at ~0.4 % rounding per entry (tests bound the command's error). Trainable tensors always use their
+    own dtype.
     """
 
     def __init__(
@@ -79,7 +80,7 @@ class DenseTensor(ControlTensor):
         """
         flat = self.tensor.reshape(self.n * 3, self.n)
         if self.tensor.requires_grad:
-            return flat.T.to(like.dtype) if flat.dtype != like.dtype else flat.T
+            return flat.T.to(like.dtype)  # a no-op in its own dtype, so gradients flow into it
         cd = self.compute_dtype or like.dtype
         key = (cd, flat.device, flat.data_ptr(), self.tensor._version)
         cache = self.__dict__.setdefault("_cast_cache", {})
