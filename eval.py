@@ -3,7 +3,7 @@
 
 import sys
 
-from hebbvision.cli import eval_main
+from hebbvision.programs.cli import eval_main
 
 if __name__ == "__main__":
     sys.exit(eval_main())

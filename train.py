@@ -3,7 +3,7 @@
 
 import sys
 
-from hebbvision.cli import train_main
+from hebbvision.programs.cli import train_main
 
 if __name__ == "__main__":
     sys.exit(train_main())

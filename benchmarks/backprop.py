@@ -11,14 +11,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import time
 
 import torch
 
 from hebbvision import load_config
-from hebbvision.learning.backprop import make_learner
-from hebbvision.learning.train import learning_config
+from hebbvision.config import with_subrays
+from hebbvision.learning import make_learner
+from hebbvision.learning.backprop import PolicySamples
+from hebbvision.rundir import peak_rss_mb
 from hebbvision.simulator import Simulator
 
 
@@ -28,8 +29,6 @@ def step_seconds(learner, recipe: str, repeats: int = 3) -> float:
     gen = torch.Generator().manual_seed(0)
     y, y_dot = torch.rand(mb, n, generator=gen), torch.randn(mb, n, generator=gen)
     if recipe == "policy":
-        from hebbvision.learning.backprop_policy import PolicySamples
-
         s = PolicySamples(mb, y, y_dot, torch.randn(mb, 3, generator=gen), torch.randn(mb, 3, generator=gen))
         learner._features(s)
 
@@ -58,7 +57,7 @@ def main() -> None:
     out = {"torch_threads": torch.get_num_threads()}
     for recipe in ("policy", "model"):
         cfg = load_config(args.config, ["--bootstrap.method", "backprop", "--backprop.recipe", recipe])
-        with Simulator(learning_config(cfg)) as sim:
+        with Simulator(with_subrays(cfg, cfg.bootstrap.subrays)) as sim:
             learner = make_learner(cfg, sim)
             params = sum(p.numel() for p in learner.parameters().values())
             out[f"{recipe}_parameters"] = params
@@ -67,12 +66,12 @@ def main() -> None:
             learner = make_learner(cfg, sim)  # fresh: the loop below starts from zero tensors
             start = time.perf_counter()
             for j in range(args.batches):
-                learner.run_batch(j)
+                learner.learn(j, learner.fly(j))
             seconds = time.perf_counter() - start
             out[f"{recipe}_episodes_per_second"] = round(learner.episodes_done / seconds, 2)
             plan_batches = learner.total_batches
             out[f"{recipe}_full_run_minutes"] = round(plan_batches * seconds / args.batches / 60, 1)
-    out["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+    out["peak_rss_mb"] = peak_rss_mb()
     print(json.dumps(out))
 
 

@@ -18,8 +18,8 @@ import numpy as np
 import torch
 
 from hebbvision import load_config
+from hebbvision.config import with_subrays
 from hebbvision.learning import Bootstrapper
-from hebbvision.learning.train import learning_config
 from hebbvision.render.embree_backend import build_scene
 from hebbvision.simulator import Simulator
 
@@ -54,14 +54,15 @@ def main() -> None:
     full = load_config(opts.config)
     cfg = load_config(opts.config, ["--bootstrap.episodes", str(opts.episodes),
                                     "--bootstrap.force_episodes", str(opts.episodes)])
-    cfg = learning_config(cfg)  # learning renders with bootstrap.subrays, as the train program does
+    cfg = with_subrays(cfg, cfg.bootstrap.subrays)  # learning renders at bootstrap.subrays, as in training
     sim = Simulator(cfg)
     boot = Bootstrapper(cfg, sim)
     start = time.perf_counter()
-    boot.run_batches(boot.my_batches())
+    for j in boot.remaining_batches():  # fly and learn, as the train program's loop does
+        boot.learn(j, boot.fly(j))
     seconds = time.perf_counter() - start
     episodes = boot.episodes_done
-    sim.set_world(boot.main_world)
+    sim.set_world(boot.worlds.main)
     steps = max(1, round(cfg.bootstrap.duration / cfg.dynamics.dt))
     n, k = sim.eye.n, sim.renderer.subrays
     raw = raw_embree_rays_per_s(sim)

@@ -16,8 +16,7 @@ import torch
 from timing import best_seconds
 
 from hebbvision import load_config
-from hebbvision.control import DenseTensor, compute_dtype, law_from_config
-from hebbvision.learning import learned_controller
+from hebbvision.control import DenseTensor, compute_dtype, law_from_config, learned_controller
 from hebbvision.simulator import Simulator
 
 

@@ -9,13 +9,13 @@ import time
 import torch
 
 from hebbvision.config import DynamicsConfig
-from hebbvision.dynamics import BodyState, RigidBody
+from hebbvision.dynamics import BodyParams, BodyState, RigidBody
 from hebbvision.geometry import matrix_to_quat, random_rotations
 
 
 def steps_per_second(batch: int, seconds: float = 1.5) -> float:
     cfg = DynamicsConfig()
-    body = RigidBody(cfg.body_params(torch.float32), cfg.dt)
+    body = RigidBody(BodyParams.from_config(cfg, torch.float32), cfg.dt)
     gen = torch.Generator().manual_seed(0)
     state = BodyState.at_rest(matrix_to_quat(random_rotations(batch, gen)), torch.zeros(batch, 3))
     tau = 1e-13 * torch.randn(batch, 3, generator=gen)

@@ -19,10 +19,10 @@ import torch
 from timing import best_seconds
 
 from hebbvision import load_config
-from hebbvision.control import compute_dtype, law_from_config
-from hebbvision.evaluation import closed_loop, eval_sim_config
+from hebbvision.config import with_subrays
+from hebbvision.control import compute_dtype, law_from_config, learned_controller
+from hebbvision.evaluation import closed_loop
 from hebbvision.geometry import DEG, random_poses_around
-from hebbvision.learning import learned_controller
 from hebbvision.simulator import Simulator
 
 B, STEPS, ROUNDS = 256, 20, 4
@@ -30,7 +30,7 @@ B, STEPS, ROUNDS = 256, 20, 4
 
 def main() -> None:
     cfg = load_config("configs/forest.yaml", ["--sim.batch_size", str(B)])
-    sim_cfg = eval_sim_config(cfg)
+    sim_cfg = with_subrays(cfg, cfg.eval.subrays)
     result = {
         "benchmark": "eval",
         "batch": B,

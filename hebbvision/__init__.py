@@ -2,9 +2,12 @@
 
 A batched torch simulator of a fully actuated rigid body on SE(3) that sees 3D worlds through the
 *Drosophila* compound eye, the control laws of Han, Censi, Straw & Murray as one tensor controller,
-and Hebbian bootstrapping of its control tensors. Heavy submodules (scenes, render, learning) are
-imported on first use of their names, so ``import hebbvision`` stays light.
+and Hebbian bootstrapping of its control tensors. Heavy submodules (scenes, render, learning, programs) are
+imported on first use of their names, so ``import hebbvision`` stays light (docs/architecture.md: the
+layers).
 """
+
+import importlib
 
 from .config import Config, ConfigError, load_config, save_config
 from .dynamics import BodyParams, BodyState, NonFiniteStateError, RigidBody
@@ -27,9 +30,11 @@ _LAZY = {
     "law_from_config": "control",
     "load_controller": "checkpoint",
     "CheckpointError": "checkpoint",
-    "train": "learning",
+    "train": "programs.train",
     "closed_loop": "evaluation",
-    "evaluate": "evaluation",
+    "evaluate": "programs.evaluate",
+    "fly": "episodes",
+    "Start": "episodes",
 }
 
 __all__ = [
@@ -44,6 +49,7 @@ __all__ = [
     "Observation",
     "RigidBody",
     "Simulator",
+    "Start",
     "TensorController",
     "World",
     "WorldLoadError",
@@ -51,6 +57,7 @@ __all__ = [
     "available_eyes",
     "closed_loop",
     "evaluate",
+    "fly",
     "get_eye",
     "get_world",
     "law_from_config",
@@ -65,7 +72,5 @@ __all__ = [
 
 def __getattr__(name: str):
     if name in _LAZY:
-        import importlib
-
         return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
     raise AttributeError(f"module 'hebbvision' has no attribute {name!r}")

@@ -11,10 +11,21 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
+import numpy
+import safetensors
 import torch
+import trimesh
+import yaml
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import load_file, save_file
+
+from . import __version__
+from .atomic import atomic_path
+from .config import config_from_dict
+from .control import learned_controller
+from .eye import eye_from_config
 
 __all__ = [
     "FORMAT",
@@ -34,12 +45,6 @@ class CheckpointError(ValueError):
 
 
 def library_versions() -> dict[str, str]:
-    import numpy
-    import safetensors
-    import trimesh
-
-    from . import __version__
-
     return {
         "hebbvision": __version__,
         "torch": torch.__version__,
@@ -51,31 +56,18 @@ def library_versions() -> dict[str, str]:
 
 def save_checkpoint(path: str | os.PathLike, tensors: dict[str, torch.Tensor], meta: dict) -> Path:
     """Write ``tensors`` (name -> tensor) and JSON-serializable ``meta`` atomically to ``path``."""
-    from safetensors.torch import save_file
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     metadata = {"format": FORMAT, "meta": json.dumps(meta)}
     contiguous = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        save_file(contiguous, tmp, metadata=metadata)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        save_file(contiguous, str(tmp), metadata=metadata)
     return path
 
 
 def load_checkpoint(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict]:
     """(tensors, meta) from a checkpoint; CheckpointError naming the problem for a missing file, a file
     of another type, a truncated file or another format version."""
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file
-
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(
@@ -94,8 +86,6 @@ def load_checkpoint(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], d
             "pass the checkpoint.safetensors that hebbvision-train wrote"
         )
     try:
-        from safetensors import safe_open
-
         with safe_open(str(path), framework="pt") as fh:
             metadata = fh.metadata() or {}
         tensors = load_file(str(path))
@@ -119,11 +109,6 @@ def load_controller(
     ``precision``: "auto", "float32" or "bfloat16" for the contraction (default: the stored
     control.precision; "auto" is resolved for ``device`` when the law is built).
     """
-    import yaml
-
-    from .config import config_from_dict
-    from .learning.bootstrap import learned_controller
-
     tensors, meta = load_checkpoint(path)
     if eye is not None and eye.identity() != meta["eye_identity"]:
         raise CheckpointError(
@@ -152,13 +137,8 @@ def load_controller(
 
 def eye_from_checkpoint(path: str | os.PathLike):
     """The eye a checkpoint was learned with, rebuilt from its stored config and checked by identity."""
-    import yaml
-
-    from .config import config_from_dict
-    from .simulator import eye_from_config
-
     _, meta = load_checkpoint(path)
-    eye = eye_from_config(config_from_dict(yaml.safe_load(meta["config"])))
+    eye = eye_from_config(config_from_dict(yaml.safe_load(meta["config"])).eye)
     if eye.identity() != meta["eye_identity"]:
         raise CheckpointError(
             f"{path}: rebuilding eye {meta['eye_name']!r} from the stored config gave another "

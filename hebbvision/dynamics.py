@@ -21,6 +21,7 @@ from dataclasses import dataclass, replace
 
 import torch
 
+from .config import DynamicsConfig
 from .geometry import quat_multiply, quat_normalize, quat_to_matrix, se3_exp
 
 __all__ = ["BodyParams", "BodyState", "NonFiniteStateError", "RigidBody", "check_finite"]
@@ -108,6 +109,12 @@ class BodyParams:
     def inertia_norm(self) -> float:
         """||I||, the spectral norm: the scale the PD law (Prop. 7) multiplies by."""
         return float(torch.linalg.matrix_norm(self.inertia.double(), ord=2))
+
+    @staticmethod
+    def from_config(dynamics: DynamicsConfig, dtype=None, device=None) -> BodyParams:
+        """The parameters of a ``dynamics`` config section, inertia in ``dtype`` on ``device``."""
+        inertia = dynamics.inertia_matrix().to(dtype=dtype, device=device)
+        return BodyParams(inertia, dynamics.mass, dynamics.damping_rot, dynamics.damping_trans)
 
 
 def _bracket(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

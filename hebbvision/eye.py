@@ -15,11 +15,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
+import trimesh
+from scipy.spatial import Delaunay, cKDTree
 
-from hebbvision import eye_operators as ops
+from . import eye_operators as ops
+from .config import EyeConfig
 
-__all__ = ["Eye", "available_eyes", "get_eye", "make_eye", "register_eye"]
+__all__ = ["Eye", "available_eyes", "eye_from_config", "get_eye", "make_eye", "register_eye"]
 
 FSEE_FWHM_FACTOR = 1.1
 """fsee: Gaussian acceptance FWHM Δρ = 1.1 × the mean interommatidial angle."""
@@ -206,6 +208,20 @@ def get_eye(name: str, **kwargs) -> Eye:
     return _REGISTRY[name](**kwargs)
 
 
+def eye_from_config(eye: EyeConfig) -> Eye:
+    """The eye of an ``eye`` config section: the registered map with its options, permuted if
+    ``permute_seed`` is set (the uncalibrated eye)."""
+    options = {
+        "icosphere": {"subdivisions": eye.subdivisions},
+        "fibonacci": {"n": eye.n},
+        "pinhole": {"width": eye.width, "height": eye.height, "fov_deg": eye.fov_deg},
+        "csv": {"path": eye.path},
+        "compoundray": {"path": eye.path},
+    }.get(eye.name, {})
+    built = get_eye(eye.name, **options)
+    return built if eye.permute_seed is None else built.permuted(eye.permute_seed)
+
+
 # ---------------------------------------------------------------------------------------------------
 # Registry entries
 # ---------------------------------------------------------------------------------------------------
@@ -220,8 +236,6 @@ def _data_text(relative: str) -> str:
 def _fsee_acceptance(left_eye: np.ndarray) -> np.ndarray:
     """(699,) fsee's Δρ for the left eye: 1.1 × mean angle to planar Delaunay neighbours in the
     stereographic plane of the raw digitisation, all edges kept (as fsee's precompute does)."""
-    from scipy.spatial import Delaunay
-
     xy = np.loadtxt(_data_text(_DATA_STEREO).splitlines(), delimiter=",", comments="#")
     simplices = Delaunay(xy).simplices
     pairs = np.concatenate([simplices[:, [0, 1]], simplices[:, [1, 2]], simplices[:, [2, 0]]])
@@ -244,8 +258,6 @@ def buchner71() -> Eye:
 @register_eye("icosphere")
 def icosphere(subdivisions: int = 3) -> Eye:
     """Vertices of trimesh's icosphere: 12, 42, 162, 642, 2562, ... near-uniform directions."""
-    import trimesh
-
     return make_eye(f"icosphere{subdivisions}", trimesh.creation.icosphere(subdivisions).vertices)
 
 

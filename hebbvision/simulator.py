@@ -17,13 +17,14 @@ from dataclasses import dataclass
 import torch
 
 from .config import Config
-from .dynamics import BodyState, RigidBody
-from .eye import Eye, fibonacci, get_eye
+from .dynamics import BodyParams, BodyState, RigidBody
+from .eye import Eye, eye_from_config, fibonacci
 from .geometry import matrix_to_quat, random_rotations
 from .optics import make_filter, quantize_8bit, shot_noise
 from .render.renderer import EyeRenderer
+from .scenes import World, world_from_config
 
-__all__ = ["Goal", "Observation", "Simulator", "eye_from_config", "world_from_config"]
+__all__ = ["Goal", "Observation", "Simulator"]
 
 
 @dataclass(frozen=True)
@@ -52,30 +53,6 @@ class Goal:
     position: torch.Tensor
 
 
-def eye_from_config(cfg: Config) -> Eye:
-    """The configured eye (permuted if ``eye.permute_seed`` is set)."""
-    e = cfg.eye
-    options = {
-        "icosphere": {"subdivisions": e.subdivisions},
-        "fibonacci": {"n": e.n},
-        "pinhole": {"width": e.width, "height": e.height, "fov_deg": e.fov_deg},
-        "csv": {"path": e.path},
-        "compoundray": {"path": e.path},
-    }.get(e.name, {})
-    eye = get_eye(e.name, **options)
-    return eye if e.permute_seed is None else eye.permuted(e.permute_seed)
-
-
-def world_from_config(cfg: Config):
-    """The configured world: a registered procedural world, or a mesh file."""
-    from .scenes import get_world, load_world
-
-    w = cfg.world
-    if w.name == "mesh":
-        return load_world(w.path, sky_luminance=w.sky_luminance, default_luminance=w.default_luminance)
-    return get_world(w.name, seed=w.seed)
-
-
 class Simulator:
     """B flies in one world, seen through one eye; device and dtype from ``cfg.run``."""
 
@@ -83,11 +60,12 @@ class Simulator:
         self.cfg = cfg
         self.device = torch.device(cfg.run.device)
         self.dtype = getattr(torch, cfg.run.dtype)
-        self.eye = eye if eye is not None else eye_from_config(cfg)
+        self.eye = eye if eye is not None else eye_from_config(cfg.eye)
         self.renderer = None
-        self.set_world(world if world is not None else world_from_config(cfg))
+        self.world: World | None = None
+        self.set_world(world if world is not None else world_from_config(cfg.world))
         self.body = RigidBody(
-            cfg.dynamics.body_params(self.dtype, self.device),
+            BodyParams.from_config(cfg.dynamics, self.dtype, self.device),
             cfg.dynamics.dt,
             check=cfg.dynamics.check_finite,
         )
@@ -97,8 +75,11 @@ class Simulator:
         self._y: torch.Tensor | None = None
         self._filter = None
 
-    def set_world(self, world) -> None:
-        """Fly in another world from now on (the renderer is rebuilt; call reset next)."""
+    def set_world(self, world: World) -> None:
+        """Fly in ``world`` from now on (the renderer is rebuilt; call reset next). A no-op when it is the
+        world already flown in (the same object)."""
+        if world is self.world:
+            return
         cfg = self.cfg
         if self.renderer is not None:
             self.renderer.close()
@@ -182,11 +163,22 @@ class Simulator:
         y = quantize_8bit(view.y[0]) if self.cfg.optics.quantize else view.y[0]
         return Goal(y=y, mu=view.mu[0], rotation=r, position=p)
 
-    def reset(self, rotation: torch.Tensor, position: torch.Tensor, nearness: bool = True) -> Observation:
-        """(B, 3, 3), (B, 3): bodies at rest there; the filter starts at its steady state."""
-        self.state = BodyState.at_rest(
+    def reset(
+        self,
+        rotation: torch.Tensor,
+        position: torch.Tensor,
+        *,
+        omega: torch.Tensor | None = None,
+        v: torch.Tensor | None = None,
+        nearness: bool = True,
+    ) -> Observation:
+        """(B, 3, 3), (B, 3) world poses: bodies there, at rest unless body-frame velocities ``omega``,
+        ``v`` (B, 3) are given; the photoreceptor filter starts at its steady state for the first view."""
+        state = BodyState.at_rest(
             matrix_to_quat(rotation.to(self.device, self.dtype)), position.to(self.device, self.dtype)
         )
+        moving = {k: x.to(self.device, self.dtype) for k, x in (("omega", omega), ("v", v)) if x is not None}
+        self.state = state.replace(**moving) if moving else state
         view = self.renderer.render(self.state.rotation, self.state.p, nearness)
         self._filter = self._new_filter()
         self._filter.reset(view.y)
@@ -208,6 +200,14 @@ class Simulator:
         y_dot = (y - self._y) / self.dt
         self._y = y
         return Observation(y, y_dot, view.mu, self.state)
+
+    def stop(self, bodies: torch.Tensor, before: BodyState | None = None) -> None:
+        """Bring ``bodies`` (B,) bool to rest: where they are, or at their pose in the state ``before``
+        the last step (a runaway step may have flung them 1e20 m away). The others are untouched."""
+        s, keep = self.state, ~bodies[:, None]
+        pose = (s.q, s.p) if before is None else (before.q, before.p)
+        q, p = torch.where(keep, s.q, pose[0]), torch.where(keep, s.p, pose[1])
+        self.state = s.replace(q=q, p=p, omega=torch.where(keep, s.omega, 0.0), v=torch.where(keep, s.v, 0.0))
 
     def close(self) -> None:
         self.renderer.close()

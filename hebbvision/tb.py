@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import matplotlib.pyplot as plt
 import numpy as np
+
+from .plotting import eye_figure
 
 __all__ = ["eye_image", "figure_image", "receptive_field_images"]
 
 
 def figure_image(fig) -> np.ndarray:
     """A matplotlib figure -> (H, W, 3) uint8 image (the figure is closed)."""
-    import matplotlib.pyplot as plt
-
     fig.canvas.draw()
     image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
     plt.close(fig)
@@ -19,8 +20,6 @@ def figure_image(fig) -> np.ndarray:
 
 def eye_image(eye, values, **kwargs) -> np.ndarray:
     """(n,) values on the eye map (cylindrical) -> (H, W, 3) uint8."""
-    from .plotting import eye_figure
-
     return figure_image(eye_figure(eye, values, **kwargs))
 
 

@@ -14,11 +14,9 @@ import torch
 
 from hebbvision import ConfigError, load_config
 from hebbvision.checkpoint import CheckpointError, load_checkpoint, load_controller
-from hebbvision.learning import Bootstrapper, HeldOut
-from hebbvision.learning.backprop_model import ForwardModelRegression
-from hebbvision.learning.backprop_policy import PolicyRegression, teacher_velocities
-from hebbvision.learning.backprop_train import resume_backprop, save_backprop_checkpoint
-from hebbvision.learning.bootstrap import known_geometry_cosines
+from hebbvision.learning import Bootstrapper, HeldOut, known_geometry_cosines
+from hebbvision.learning.backprop import ForwardModelRegression, PolicyRegression, teacher_velocities
+from hebbvision.programs.train import resume_from, save_learner_checkpoint
 from hebbvision.simulator import Simulator
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,10 +63,10 @@ def test_forward_model_least_squares_is_the_normalized_hebbian_estimate():
     )  # fmt: skip
     sim = Simulator(cfg)
     boot = Bootstrapper(cfg, sim)
-    model = ForwardModelRegression(cfg, sim, boot=boot)
-    flights = [boot.fly_batch(j) for j in range(boot.plan.total)]
-    for ep in flights:
-        boot.accumulate(ep)
+    model = ForwardModelRegression(cfg, sim, flights=boot)
+    flights = [boot.fly(j) for j in range(boot.plan.total)]
+    for j, ep in enumerate(flights):
+        boot.learn(j, ep)
         model.observe(ep.y)
     sim.close()
     sigma = cfg.bootstrap.torque_std
@@ -118,7 +116,7 @@ def test_policy_regression_lowers_its_loss_and_learns_the_known_geometry_law():
     cos_before = known_geometry_cosines(cfg, sim.eye, heldout, learner.controller())
     curve = []
     for j in learner.remaining_batches():
-        learner.run_batch(j)
+        learner.learn(j, learner.fly(j))
         curve.append(learner.validate(val)["loss/val_tau_relative"])
     after = learner.validate(val)
     cos_tau, _cos_f = known_geometry_cosines(cfg, sim.eye, heldout, learner.controller())
@@ -153,20 +151,20 @@ def test_checkpoint_loads_as_the_trained_module_and_resume_is_exact(tmp_path):
         make = PolicyRegression if recipe == "policy" else ForwardModelRegression
         straight = make(rcfg, sim)
         for j in straight.remaining_batches():
-            straight.run_batch(j)
+            straight.learn(j, straight.fly(j))
         first = make(rcfg, sim)
-        first.run_batch(0)
-        first.run_batch(1)
+        for j in (0, 1):
+            first.learn(j, first.fly(j))
         path = tmp_path / f"{recipe}.safetensors"
-        save_backprop_checkpoint(path, first, 1.0, {})
+        save_learner_checkpoint(path, first, first.snapshot(), 1.0, {})
         resumed = make(rcfg, sim)
-        assert resume_backprop(path, resumed) == 1.0 and resumed.remaining_batches() == [2, 3]
+        assert resume_from(path, resumed) == 1.0 and resumed.remaining_batches() == [2, 3]
         for j in resumed.remaining_batches():
-            resumed.run_batch(j)
+            resumed.learn(j, resumed.fly(j))
         for name, param in straight.parameters().items():
             torch.testing.assert_close(resumed.parameters()[name], param, rtol=0, atol=0)
         # load_controller rebuilds the very module that was trained (policy) or formed (model)
-        save_backprop_checkpoint(path, straight, 2.0, {})
+        save_learner_checkpoint(path, straight, straight.snapshot(), 2.0, {})
         loaded = load_controller(path, eye=sim.eye)
         assert loaded.checkpoint_meta["kind"] == "backprop" and loaded.checkpoint_meta["recipe"] == recipe
         gen = torch.Generator().manual_seed(0)
@@ -180,7 +178,7 @@ def test_checkpoint_loads_as_the_trained_module_and_resume_is_exact(tmp_path):
             torch.testing.assert_close(o, w, rtol=1e-5, atol=1e-6 * float(w.abs().max()))
     # a checkpoint of the other recipe (or kind) is refused by name
     with pytest.raises(CheckpointError, match="recipe 'model'"):
-        resume_backprop(path, PolicyRegression(cfg, sim))
+        resume_from(path, PolicyRegression(cfg, sim))
     sim.close()
 
 
@@ -226,7 +224,7 @@ def test_train_program_runs_backprop_end_to_end(tmp_path):
 def test_ctrl_c_keeps_a_usable_checkpoint_and_resume_finishes(tmp_path, monkeypatch):
     """A KeyboardInterrupt in the second batch: summary and checkpoint of the first batch are written
     (the CLI exits 130 on ``interrupted``), and --resume flies the rest."""
-    from hebbvision.learning import train
+    from hebbvision.programs.train import train
 
     cfg = small_config(
         "--eye.subdivisions", "1",
@@ -237,19 +235,19 @@ def test_ctrl_c_keeps_a_usable_checkpoint_and_resume_finishes(tmp_path, monkeypa
         "--backprop.val_episodes", "8",
         "--bootstrap.heldout_states", "8",
     )  # fmt: skip
-    original = PolicyRegression.run_batch
+    original = PolicyRegression.learn
 
-    def interrupted(self, j):
+    def interrupted(self, j, samples):
         if j == 1:
             raise KeyboardInterrupt
-        return original(self, j)
+        return original(self, j, samples)
 
-    monkeypatch.setattr(PolicyRegression, "run_batch", interrupted)
+    monkeypatch.setattr(PolicyRegression, "learn", interrupted)
     summary = train(cfg, tmp_path / "run", progress=False)
     assert summary["interrupted"] and summary["episodes"] == 16
     _tensors, meta = load_checkpoint(tmp_path / "run" / "checkpoint.safetensors")
     assert meta["interrupted"] and meta["next_batch"] == 1
-    monkeypatch.setattr(PolicyRegression, "run_batch", original)
+    monkeypatch.setattr(PolicyRegression, "learn", original)
     done = train(cfg, tmp_path / "run", resume=tmp_path / "run" / "checkpoint.safetensors", progress=False)
     assert (
         not done["interrupted"]
@@ -259,7 +257,8 @@ def test_ctrl_c_keeps_a_usable_checkpoint_and_resume_finishes(tmp_path, monkeypa
 
 
 def test_learning_curve_comparison_writes_json_png_and_tensorboard(tmp_path):
-    from hebbvision.learning.compare import METHODS, main
+    from hebbvision.programs.cli import compare_main as main
+    from hebbvision.programs.compare import METHODS
 
     args = [
         "--config", "configs/smoke.yaml", *SMALL,

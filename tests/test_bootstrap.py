@@ -15,6 +15,7 @@ import torch
 from hebbvision import load_config
 from hebbvision.checkpoint import CheckpointError, load_checkpoint, load_controller, save_checkpoint
 from hebbvision.learning import Bootstrapper, HebbianAccumulator, Plan
+from hebbvision.programs.train import resume_from, save_learner_checkpoint
 from hebbvision.simulator import Simulator
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,10 +74,16 @@ def test_plan_alternates_and_covers_every_batch():
     assert sorted(k for k in kinds if k[0] == "force") == [("force", i) for i in range(3)]
 
 
+def learn_batches(learner, batches=None):
+    """Fly and learn ``batches`` (default: all remaining) as the training loop does, without the program."""
+    for j in batches if batches is not None else learner.remaining_batches():
+        learner.learn(j, learner.fly(j))
+
+
 def run_boot(cfg, eye=None, batches=None):
     sim = Simulator(cfg, eye=eye)
     boot = Bootstrapper(cfg, sim)
-    boot.run_batches(batches if batches is not None else boot.my_batches())
+    learn_batches(boot, batches)
     return boot, sim
 
 
@@ -107,19 +114,17 @@ def _unpermute(tensor, perm):
 
 
 def test_resume_continues_the_running_sums_exactly(tmp_path):
-    from hebbvision.learning.train import _checkpoint, _resume
-
     cfg = load_config("configs/smoke.yaml", TINY)
     straight, sim = run_boot(cfg)
     sim.close()
     first, sim1 = run_boot(cfg, batches=[0, 1])
     path = tmp_path / "ck.safetensors"
-    _checkpoint(path, first, first.acc, first.tensors(), 1.0, {})
+    save_learner_checkpoint(path, first, first.snapshot(), 1.0, {})
     sim1.close()
     sim2 = Simulator(cfg)
     resumed = Bootstrapper(cfg, sim2)
-    _resume(path, resumed)
-    resumed.run_batches(resumed.my_batches())
+    resume_from(path, resumed)
+    learn_batches(resumed)
     for key, value in straight.acc.state_dict().items():
         torch.testing.assert_close(resumed.acc.state_dict()[key], value, rtol=0, atol=0)
     assert resumed.episodes_done == straight.episodes_done
@@ -142,14 +147,14 @@ def test_checkpoint_errors_name_the_problem(tmp_path):
 
 
 def test_atomic_write_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
-    import safetensors.torch
+    import hebbvision.checkpoint
 
     path = save_checkpoint(tmp_path / "ck.safetensors", {"x": torch.zeros(3)}, {"v": 1})
 
     def crash(*args, **kwargs):
         raise OSError("disk died mid-write")
 
-    monkeypatch.setattr(safetensors.torch, "save_file", crash)
+    monkeypatch.setattr(hebbvision.checkpoint, "save_file", crash)
     with pytest.raises(OSError, match="disk died"):
         save_checkpoint(path, {"x": torch.ones(3)}, {"v": 2})
     tensors, meta = load_checkpoint(path)
@@ -163,22 +168,45 @@ def run_train(args, **kw):
     )
 
 
-def test_train_program_end_to_end(tmp_path):
+# The smoke run's key numbers (configs/smoke.yaml as it is, seed 0), pinned: the train summary, checkpoint
+# tensor fingerprints (sum, norm) and the eval's convergent example. A change of behaviour anywhere in
+# the pipeline (rendering, dynamics, learning, calibration, control) moves them; the tolerances allow
+# only float summation order. Change them only together with the behaviour change that moved them, and
+# say so in the commit.
+SMOKE_TRAIN = {"cosine_tau": 0.21088932909876898, "cosine_f": 0.14414589155389226,
+               "prop9_corr_M": 0.06452562104778159, "prop9_corr_N": 0.005525063926889157}  # fmt: skip
+SMOKE_CALIBRATION = {"c_a": 3379163.943377202, "c_b": 51.705421675690474}
+SMOKE_TENSORS = {  # name: (sum, norm) in float64
+    "A": (0.014045865425671829, 0.02408851693838027),
+    "B": (0.0023179180819728603, 0.09656318838727868),
+    "P": (5880.404121342122, 12.834613359334682),
+    "y_offset": (477.1361965537071, 12.78977010922994),
+    "acc.M_sum": (-4.323219921975985e-08, 1.3904350174112785e-09),
+    "acc.N_sum": (-0.0034988891416668872, 0.00017082123549831452),
+}
+SMOKE_EXAMPLE = {  # controller: convergent example's settled (rotation deg, translation m)
+    "hebbian": (4.996581077575684, 0.19995471835136414),
+    "pd": (2.9956538677215576, 0.19984711706638336),
+    "photometric": (4.781311511993408, 0.19904358685016632),
+    "none": (5.0, 0.19999998807907104),
+}
+
+
+def test_train_and_eval_programs_keep_the_smoke_numbers(tmp_path):
     out = tmp_path / "run"
     proc = run_train(["--config", "configs/smoke.yaml", "--out", str(out), "--progress", "false"])
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
-    for key in (
-        "episodes",
-        "seconds",
-        "episodes_per_second",
-        "cosine_tau",
-        "cosine_f",
-        "prop9_corr_M",
-        "prop9_corr_N",
-    ):
+    for key in ("episodes", "seconds", "episodes_per_second"):
         assert key in summary
     assert summary["episodes"] == 64
+    assert {k: summary[k] for k in SMOKE_TRAIN} == pytest.approx(SMOKE_TRAIN, rel=1e-4, abs=1e-6)
+    assert summary["calibration"] == pytest.approx(SMOKE_CALIBRATION, rel=1e-4)
+    tensors, _meta = load_checkpoint(out / "checkpoint.safetensors")
+    for name, (total, norm) in SMOKE_TENSORS.items():
+        t = tensors[name].double()
+        assert float(t.norm()) == pytest.approx(norm, rel=1e-5), name
+        assert float(t.sum()) == pytest.approx(total, rel=1e-4, abs=1e-5 * norm), name
     assert list((out / "tb").glob("events.out.tfevents.*"))
     ctrl = load_controller(out / "checkpoint.safetensors")
     y = torch.rand(2, ctrl.n)
@@ -189,6 +217,17 @@ def test_train_program_end_to_end(tmp_path):
     with pytest.raises(CheckpointError, match=r"learned with eye 'buchner71'.*icosphere"):
         load_controller(out / "checkpoint.safetensors", eye=get_eye("icosphere", subdivisions=2))
     load_controller(out / "checkpoint.safetensors", eye=get_eye("buchner71"))
+    evaluation = subprocess.run(
+        [sys.executable, "eval.py", "--checkpoint", str(out / "checkpoint.safetensors"), "--config",
+         "configs/smoke.yaml", "--out", str(tmp_path / "eval"), "--progress", "false"],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert evaluation.returncode == 0, evaluation.stderr[-3000:]
+    controllers = json.loads((tmp_path / "eval" / "summary.json").read_text())["controllers"]
+    for label, (rot, trans) in SMOKE_EXAMPLE.items():
+        example = controllers[label]["example"]
+        assert example["final_rot_err_deg"] == pytest.approx(rot, rel=1e-4), label
+        assert example["final_trans_err_m"] == pytest.approx(trans, rel=1e-4), label
 
 
 def test_ctrl_c_keeps_a_usable_checkpoint(tmp_path):
@@ -212,7 +251,10 @@ def test_ctrl_c_keeps_a_usable_checkpoint(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(12)
+    deadline = time.monotonic() + 300
+    while not list((out / "tb").glob("events.out.tfevents.*")) and time.monotonic() < deadline:
+        time.sleep(0.5)  # set-up done: the TensorBoard writer opens just before the first batch
+    time.sleep(3)
     proc.send_signal(signal.SIGINT)
     _stdout, stderr = proc.communicate(timeout=300)
     assert proc.returncode == 130, stderr[-3000:]
@@ -278,8 +320,9 @@ def test_calibration_settles_sign_and_scale_without_geometry():
         ],
     )
     boot, sim = run_boot(cfg)
-    t = boot.tensors()
-    ctrl = boot.controller(t)
+    snap = boot.snapshot()
+    t = snap.tensors
+    ctrl = boot.controller(snap)
     gen = torch.Generator().manual_seed(99)
     r, p = sim.random_free_poses(64, gen)
     w = torch.randn(64, 3, generator=gen)

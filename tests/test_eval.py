@@ -12,7 +12,6 @@ import torch
 
 from hebbvision import load_config
 from hebbvision.checkpoint import CheckpointError, load_controller
-from hebbvision.cli import eval_main
 from hebbvision.config import ConfigError
 from hebbvision.control import law_from_config
 from hebbvision.evaluation import (
@@ -21,15 +20,18 @@ from hebbvision.evaluation import (
     Trajectory,
     build_controllers,
     closed_loop,
-    evaluate,
     final_errors,
     initial_poses,
     settling_time,
     success,
     wilson_interval,
 )
+from hebbvision.eye import eye_from_config
 from hebbvision.geometry import DEG, rotation_distance
-from hebbvision.simulator import Simulator, eye_from_config, world_from_config
+from hebbvision.programs.cli import eval_main
+from hebbvision.programs.evaluate import evaluate
+from hebbvision.scenes import world_from_config
+from hebbvision.simulator import Simulator
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "configs" / "smoke.yaml"
@@ -96,7 +98,7 @@ def test_success_and_settling_use_the_settled_error_not_a_crossing():
 # ---- initial conditions ------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def world():
-    return world_from_config(smoke())  # built once: the forest is the slow part of a Simulator
+    return world_from_config(smoke().world)  # built once: the forest is the slow part of a Simulator
 
 
 @pytest.fixture(scope="module")
@@ -191,10 +193,10 @@ def test_nan_and_runaway_bodies_fail_alone(sim):
 def test_bad_controller_name_and_bad_levels_are_clear_errors():
     cfg = smoke("--eval.controllers", "[pd, warp-drive]")
     with pytest.raises(EvalSetupError, match=r"warp-drive.*available: checkpoint.*photometric"):
-        build_controllers(cfg, eye_from_config(cfg))
+        build_controllers(cfg, eye_from_config(cfg.eye))
     cfg = smoke("--eval.controllers", "[flow]")
     with pytest.raises(EvalSetupError, match="first-order"):
-        build_controllers(cfg, eye_from_config(cfg))
+        build_controllers(cfg, eye_from_config(cfg.eye))
     with pytest.raises(ConfigError, match=r"rot_levels_deg.*success_rot_deg"):
         smoke("--eval.rot_levels_deg", "[1.0, 10.0]")
     assert eval_main(["--config", str(SMOKE), "--eval.controllers", "[nope]", "--out", "/nonexistent/x"]) == 2
@@ -289,7 +291,7 @@ def test_wrong_eye_checkpoint_is_refused_and_nothing_is_lost(checkpoints, tmp_pa
     assert eval_main(argv) == 2
     assert (out / "summary.json").read_text() == "{}" and not (out / "config.yaml").exists()
     with pytest.raises(CheckpointError, match="identity"):
-        load_controller(checkpoints["permuted"], eye=eye_from_config(smoke()))
+        load_controller(checkpoints["permuted"], eye=eye_from_config(smoke().eye))
 
 
 def test_permuted_eye_checkpoint_evaluates_like_the_plain_one(checkpoints, world):

@@ -1,11 +1,12 @@
-"""The results table of eval summaries (hebbvision.evaluation.table)."""
+"""The results table of eval summaries (hebbvision.evaluation.table, hebbvision-table)."""
 
 import copy
 import json
 
 import pytest
 
-from hebbvision.evaluation.table import basin_extent, main, markdown_table, merged_success_rates
+from hebbvision.evaluation.table import basin_extent, markdown_table, merged_success_rates
+from hebbvision.programs.cli import table_main as main
 
 
 def _levels(rates, values):
@@ -68,9 +69,8 @@ def test_cli_names_a_file_that_is_not_a_summary(tmp_path, capsys):
     good, bad = tmp_path / "summary.json", tmp_path / "notes.txt"
     good.write_text(json.dumps(_summary()))
     bad.write_text("not json")
-    main([str(good), "--figures", str(tmp_path / "figs")])
+    assert main([str(good), "--figures", str(tmp_path / "figs")]) == 0
     assert "| forest | pd |" in capsys.readouterr().out
     assert (tmp_path / "figs" / "forest_region_of_attraction.png").stat().st_size > 0
-    with pytest.raises(SystemExit):
-        main([str(good), str(bad)])
+    assert main([str(good), str(bad)]) == 2
     assert "notes.txt: not a readable summary.json" in capsys.readouterr().err

@@ -1,4 +1,5 @@
-"""Control laws as one tensor controller, the photometric baseline, and observability (contrast)."""
+"""Control laws as one tensor controller (known geometry or learned tensors), the photometric baseline, and
+observability (contrast)."""
 
 from .contrast import alpha_range, contrast_matrix, contrast_report, hessian_check, modified_contrast
 from .controller import Gains, TensorController
@@ -8,10 +9,12 @@ from .laws import (
     available_laws,
     law_from_config,
     make_law,
+    needs_nearness,
     register_law,
     rotation_tensor,
     translation_tensor,
 )
+from .learned import learned_controller
 from .photometric import PhotometricServo, interaction_matrix
 from .tensors import ControlTensor, DenseTensor, GeometricTensor, compute_dtype
 
@@ -32,8 +35,10 @@ __all__ = [
     "hessian_check",
     "interaction_matrix",
     "law_from_config",
+    "learned_controller",
     "make_law",
     "modified_contrast",
+    "needs_nearness",
     "register_law",
     "rotation_tensor",
     "translation_tensor",

@@ -129,24 +129,3 @@ def contrast_report(renderer, rotation: torch.Tensor, position: torch.Tensor) ->
         hessian_min_eig=float(torch.linalg.eigvalsh(hess).min()),
         mean_nearness=float(view.mu[0].mean()),
     )
-
-
-def main(argv: list[str] | None = None) -> None:
-    """``python -m hebbvision.control.contrast [--config ...] [--world.name house]``: print the
-    ContrastReport at the world's default goal as one JSON line."""
-    import json
-
-    from ..config import parse_args
-    from ..simulator import Simulator
-
-    cfg, _ = parse_args(argv, "hebbvision.control.contrast", main.__doc__)
-    cfg.run.dtype = "float64"
-    with Simulator(cfg) as sim:
-        goal = sim.goal()
-        report = contrast_report(sim.renderer, goal.rotation, goal.position)
-    print(json.dumps({"world": cfg.world.name, "eye": cfg.eye.name, "subrays": cfg.optics.subrays,
-                      **report.as_dict()}))
-
-
-if __name__ == "__main__":
-    main()

@@ -22,7 +22,9 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
+from ..dynamics import BodyParams
 from .controller import Gains, TensorController
+from .photometric import PhotometricServo
 from .tensors import GeometricTensor
 
 __all__ = [
@@ -31,6 +33,7 @@ __all__ = [
     "available_laws",
     "law_from_config",
     "make_law",
+    "needs_nearness",
     "register_law",
     "rotation_tensor",
     "translation_tensor",
@@ -160,8 +163,6 @@ def _pd(eye, k_p, k_d, alpha, inertia_norm, mass, **_):
 
 @register_law("photometric", "any")
 def _photometric(eye, k_p, k_d, inertia_norm, mass, order, alpha=None, **options):
-    from .photometric import PhotometricServo
-
     del alpha  # the servo reads the true nearness instead
     return PhotometricServo(
         eye, gain=k_p, k_d=k_d, inertia_norm=inertia_norm, mass=mass, order=order, **options
@@ -171,7 +172,7 @@ def _photometric(eye, k_p, k_d, inertia_norm, mass, order, alpha=None, **options
 def law_from_config(cfg, eye, name: str | None = None) -> nn.Module:
     """The law ``name`` (default ``cfg.control.law``) with the config's gains and body scales."""
     c, d = cfg.control, cfg.dynamics
-    inertia_norm = d.body_params().inertia_norm
+    inertia_norm = BodyParams.from_config(d).inertia_norm
     options = {"lm_damping": c.lm_damping} if (name or c.law) == "photometric" else {}
     return make_law(
         name or c.law,
@@ -184,3 +185,11 @@ def law_from_config(cfg, eye, name: str | None = None) -> nn.Module:
         order=d.order,
         **options,
     )
+
+
+def needs_nearness(controller: nn.Module) -> bool:
+    """Whether ``controller`` reads the true nearness mu (an oracle): then the renderer must produce it."""
+    flag = getattr(controller, "needs_nearness", None)
+    if flag is not None:
+        return bool(flag)
+    return isinstance(controller, PhotometricServo) or bool(getattr(controller, "nearness_weighted", False))

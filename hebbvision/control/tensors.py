@@ -14,6 +14,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from ..eye_operators import flatten_operator
+
 __all__ = ["ControlTensor", "DenseTensor", "GeometricTensor", "compute_dtype"]
 
 
@@ -110,8 +112,6 @@ class GeometricTensor(ControlTensor):
 
     def __init__(self, operator: torch.Tensor, weights: torch.Tensor):
         super().__init__()
-        from ..eye_operators import flatten_operator
-
         self.n = operator.shape[1]
         flat = flatten_operator(operator.coalesce()).to_sparse_coo().coalesce()
         # the sparse operator as index/value buffers, so .to(device, dtype) and state_dict work

@@ -1,42 +1,33 @@
-"""Evaluating controllers: closed-loop runs, the Monte Carlo region of attraction, the eval program.
+"""Evaluating controllers: closed-loop runs, the Monte Carlo region of attraction, summaries, figures.
 
 ``closed_loop`` (rollout.py) is the building block: a batch of bodies from rest at given poses servoing
-to the goal, with per-step errors; ``success`` and ``settling_time`` judge it. ``evaluate`` (program.py)
-is ``hebbvision-eval``: every controller on the same initial conditions, summary.json, figures, TensorBoard.
+to the goal, with per-step errors; ``success`` and ``settling_time`` judge it. ``runs.py`` plans the runs
+of one evaluation and summarizes them; the eval program that flies them is ``hebbvision.programs.evaluate``.
 """
 
 from .controllers import EvalSetupError, Evaluated, build_controllers, checkpoint_identity
-from .program import eval_sim_config, evaluate
 from .roa import KINDS, Level, initial_poses, level_stats, levels_from_config, wilson_interval
-from .rollout import (
-    MAX_OMEGA,
-    MAX_V,
-    Trajectory,
-    closed_loop,
-    final_errors,
-    needs_nearness,
-    settling_time,
-    success,
-)
+from .rollout import Trajectory, closed_loop, final_errors, settling_time, success
+from .runs import check_goal, controller_summary, evaluation_summary, plan_runs, run_item
 
 __all__ = [
     "KINDS",
-    "MAX_OMEGA",
-    "MAX_V",
     "EvalSetupError",
     "Evaluated",
     "Level",
     "Trajectory",
     "build_controllers",
+    "check_goal",
     "checkpoint_identity",
     "closed_loop",
-    "eval_sim_config",
-    "evaluate",
+    "controller_summary",
+    "evaluation_summary",
     "final_errors",
     "initial_poses",
     "level_stats",
     "levels_from_config",
-    "needs_nearness",
+    "plan_runs",
+    "run_item",
     "settling_time",
     "success",
     "wilson_interval",

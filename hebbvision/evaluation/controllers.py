@@ -16,6 +16,9 @@ from pathlib import Path
 
 from torch import nn
 
+from ..checkpoint import load_controller
+from ..control import available_laws, law_from_config
+
 __all__ = ["EvalSetupError", "Evaluated", "build_controllers", "checkpoint_identity"]
 
 
@@ -49,8 +52,6 @@ def checkpoint_identity(path, meta: dict) -> dict:
 
 
 def _learned(cfg, eye, path) -> tuple[nn.Module, dict]:
-    from ..checkpoint import load_controller
-
     # CheckpointError on another eye; the contraction's precision is this evaluation's (control.precision)
     module = load_controller(path, eye=eye, device=cfg.run.device, precision=cfg.control.precision)
     meta = module.checkpoint_meta
@@ -76,8 +77,6 @@ def build_controllers(cfg, eye, checkpoints: list[str] | tuple[str, ...] = ()) -
     Without checkpoints, ``checkpoint`` is dropped from the list (an error if nothing else remains);
     checkpoints given while ``checkpoint`` is not listed are an error (they would be ignored silently).
     """
-    from ..control import available_laws, law_from_config
-
     names = list(cfg.eval.controllers)
     laws = available_laws()
     unknown = [n for n in names if n != "checkpoint" and n not in laws]

@@ -16,7 +16,7 @@ import numpy as np
 
 from .roa import KINDS
 
-__all__ = ["convergent_figure", "roa_figure"]
+__all__ = ["convergent_figure", "in_figure_order", "roa_figure"]
 
 _XLABEL = {
     "rotation": "initial rotation error (deg)",
@@ -87,3 +87,12 @@ def roa_figure(stats: dict[str, dict], title: str = ""):
     fig.suptitle(title or "region of attraction")
     fig.tight_layout()
     return fig
+
+
+_FIGURE_ORDER = {"hebbian": 0, "backprop": 1, "pd": 2, "photometric": 3, "none": 5}
+
+
+def in_figure_order(stats: dict) -> dict:
+    """``stats`` (controller label -> anything) in one order for every figure, hence one colour per
+    controller across worlds: learned laws first, then the known-geometry laws, no control last."""
+    return dict(sorted(stats.items(), key=lambda item: _FIGURE_ORDER.get(item[0].split("-")[0], 4)))

@@ -3,14 +3,14 @@
     traj = closed_loop(sim, controller, r0, p0, duration=10.0)       # (B, 3, 3), (B, 3) initial poses
     ok = success(traj, rot_deg=2.0, trans_m=0.1, settle_window_s=1.0)  # (B,) bool
 
-Each step is the real loop (render -> photoreceptors -> controller -> dynamics): the controller only
-sees ``y``, ``y_dot``, the goal image ``g`` and, if it is an oracle (photometric servo, exact flow), the
-true nearness ``mu``. Errors are measured against the goal pose of ``sim.goal()``: rotation as the
-geodesic angle ``||Log(r_goal^T r)||`` in degrees, translation as ``|p - p_goal|`` in metres.
+Each step is the real loop (render -> photoreceptors -> controller -> dynamics), flown by the one
+episode runner (``hebbvision.episodes.fly``): the controller only sees ``y``, ``y_dot``, the goal image
+``g`` and, if it is an oracle (photometric servo, exact flow), the true nearness ``mu``. Errors are
+measured against the goal pose of ``sim.goal()``: rotation as the geodesic angle ``||Log(r_goal^T r)||``
+in degrees, translation as ``|p - p_goal|`` in metres.
 
-A body whose command or state becomes NaN/inf, or whose speed runs away (> ``MAX_OMEGA`` rad/s or
-``MAX_V`` m/s), is stopped where it is (at rest, commands zeroed from then on) and marked ``diverged``:
-it counts as a failure, and the rest of the batch goes on.
+A body whose command or state becomes NaN/inf, or whose speed runs away, is stopped by the runner's
+guards and marked ``diverged``: it counts as a failure, and the rest of the batch goes on.
 """
 
 from __future__ import annotations
@@ -19,25 +19,11 @@ from dataclasses import dataclass
 
 import torch
 
-from ..control.laws import NoControl
-from ..dynamics import NonFiniteStateError
+from ..control import NoControl, needs_nearness
+from ..episodes import Start, controlled_by, fly
 from ..geometry import DEG, rotation_distance
 
-__all__ = [
-    "MAX_OMEGA",
-    "MAX_V",
-    "Trajectory",
-    "closed_loop",
-    "final_errors",
-    "needs_nearness",
-    "settling_time",
-    "success",
-]
-
-MAX_OMEGA = 1.0e3
-"""rad/s: far beyond any fly (saccades peak near 30 rad/s); a body spinning faster has diverged."""
-MAX_V = 1.0e3
-"""m/s: likewise for translation (a fruit fly flies at most ~1.2 m/s)."""
+__all__ = ["Trajectory", "closed_loop", "final_errors", "settling_time", "success"]
 
 
 @dataclass(frozen=True)
@@ -68,16 +54,6 @@ class Trajectory:
         return self.rot_err_deg.shape[1]
 
 
-def needs_nearness(controller) -> bool:
-    """Whether ``controller`` reads the true nearness mu (an oracle): then the renderer must produce it."""
-    from ..control.photometric import PhotometricServo
-
-    flag = getattr(controller, "needs_nearness", None)
-    if flag is not None:
-        return bool(flag)
-    return isinstance(controller, PhotometricServo) or bool(getattr(controller, "nearness_weighted", False))
-
-
 class _Recorder:
     """Collects the per-step errors (and velocities if ``record``) against one goal pose."""
 
@@ -98,42 +74,6 @@ class _Recorder:
         t = dt * torch.arange(rot.shape[0], dtype=torch.float64)
         vel = (torch.stack(self.omega), torch.stack(self.v)) if self.record else (None, None)
         return Trajectory(t, rot, torch.stack(self.trans), *vel, diverged=diverged)
-
-
-def _stop(sim, bodies: torch.Tensor, before=None) -> None:
-    """Bring ``bodies`` (B,) bool to rest (their commands are zeroed by the caller): where they are, or
-    at their pose in the state ``before`` the step (a runaway step may have flung them 1e20 m away)."""
-    s = sim.state
-    keep = ~bodies[:, None]
-    q, p = (
-        (s.q, s.p) if before is None else (torch.where(keep, s.q, before.q), torch.where(keep, s.p, before.p))
-    )
-    sim.state = s.replace(q=q, p=p, omega=torch.where(keep, s.omega, 0.0), v=torch.where(keep, s.v, 0.0))
-
-
-def _step(sim, a, b, diverged, nearness):
-    """One simulator step with the guards of the module docstring; returns (obs, diverged)."""
-    bad = ~(torch.isfinite(a).all(-1) & torch.isfinite(b).all(-1))
-    diverged, before = diverged | bad, sim.state
-    for _ in range(3):
-        a = torch.where(diverged[:, None], 0.0, a)
-        b = torch.where(diverged[:, None], 0.0, b)
-        try:
-            obs = sim.step(a, b, nearness)
-            break
-        except NonFiniteStateError as err:  # finite but huge commands: the state of those bodies overflowed
-            newly = torch.zeros_like(diverged)
-            newly[err.bodies] = True
-            diverged = diverged | newly
-            _stop(sim, diverged)
-    else:
-        raise RuntimeError("the simulator kept producing non-finite states after stopping the bad bodies")
-    s = obs.state
-    runaway = (s.omega.norm(dim=-1) > MAX_OMEGA) | (s.v.norm(dim=-1) > MAX_V)
-    # unconditionally (a no-op for the usual all-False mask): no host round trip in the step
-    _stop(sim, runaway & ~diverged, before)
-    diverged = diverged | runaway
-    return type(obs)(obs.y, obs.y_dot, obs.mu, sim.state), diverged
 
 
 def closed_loop(
@@ -158,17 +98,15 @@ def closed_loop(
     if isinstance(controller, NoControl):
         return _coast(sim, rotation, position, steps, rec, on_step)
     nearness = needs_nearness(controller)
-    obs = sim.reset(rotation, position, nearness)
-    diverged = torch.zeros(obs.y.shape[0], dtype=torch.bool, device=obs.y.device)
-    rec.add(obs.state)
-    with torch.no_grad():
-        for _ in range(steps):
-            a, b = controller(obs.y, obs.y_dot, goal.y, obs.mu if nearness else None)
-            obs, diverged = _step(sim, a, b, diverged, nearness)
-            rec.add(obs.state)
-            if on_step is not None:
-                on_step()
-    return rec.trajectory(sim.dt, diverged.cpu())
+
+    def observe(t: int, obs) -> None:
+        rec.add(obs.state)
+        if t and on_step is not None:
+            on_step()
+
+    policy = controlled_by(controller, goal, nearness)
+    flight = fly(sim, Start(rotation, position), steps, policy, observe=observe, nearness=nearness)
+    return rec.trajectory(sim.dt, flight.diverged.cpu())
 
 
 def _coast(sim, rotation, position, steps, rec, on_step) -> Trajectory:

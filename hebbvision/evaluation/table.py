@@ -1,8 +1,9 @@
 """The results table of one or more evaluations, as Markdown: one row per world and controller.
 
-    python -m hebbvision.evaluation.table runs/forest/eval/summary.json runs/house/eval/summary.json \
+    hebbvision-table runs/forest/eval/summary.json runs/house/eval/summary.json \
         [--figures DIR]      # also DIR/<world>_region_of_attraction.png of the merged controllers
 
+(the program is ``hebbvision.programs.table``; this module is the library part).
 Reads ``summary.json`` files of ``hebbvision-eval`` and prints, per controller: its overall success rate,
 the extent of its region of attraction in rotation, in translation and jointly (the largest level up to
 which *every* level succeeds in at least ``threshold`` of the trials: a basin radius that a lucky far
@@ -14,10 +15,6 @@ controller (or checkpoint) already listed for a world is not repeated.
 """
 
 from __future__ import annotations
-
-import json
-import sys
-from pathlib import Path
 
 __all__ = ["basin_extent", "markdown_table", "merged_success_rates", "rows"]
 
@@ -139,54 +136,3 @@ def markdown_table(summaries: list[dict], threshold: float = 0.5) -> str:
                 f"| {_cell(r['median_settling_time_s'], '{:.1f} s')} |"
             )
     return "\n".join(lines)
-
-
-def main(argv: list[str] | None = None) -> None:
-    """Print the results table of hebbvision-eval summaries (``--help`` for the arguments)."""
-    import argparse
-
-    parser = argparse.ArgumentParser(
-        prog="python -m hebbvision.evaluation.table", description=__doc__.split("\n")[0]
-    )
-    parser.add_argument("summaries", nargs="+", type=Path, help="summary.json files of hebbvision-eval")
-    parser.add_argument(
-        "--threshold", type=float, default=0.5, help="success rate a level needs to count as inside the basin"
-    )
-    parser.add_argument("--figures", type=Path, help="also draw DIR/<world>_region_of_attraction.png")
-    args = parser.parse_args(argv)
-    loaded = []
-    for path in args.summaries:
-        try:
-            loaded.append(json.loads(path.read_text()))
-        except (OSError, json.JSONDecodeError) as err:
-            parser.exit(2, f"error: {path}: not a readable summary.json of hebbvision-eval ({err})\n")
-    try:
-        print(markdown_table(loaded, args.threshold))
-        if args.figures is not None:
-            _draw(merged_success_rates(loaded), args.figures)
-    except KeyError as err:
-        parser.exit(2, f"error: a summary lacks the key {err}: pass summary.json files of hebbvision-eval\n")
-    except ValueError as err:
-        parser.exit(2, f"error: {err}\n")
-
-
-_FIGURE_ORDER = {"hebbian": 0, "backprop": 1, "pd": 2, "photometric": 3, "none": 5}
-
-
-def _draw(worlds: dict[str, dict], out: Path) -> None:
-    from PIL import Image
-
-    from ..tb import figure_image
-    from .figures import roa_figure
-
-    out.mkdir(parents=True, exist_ok=True)
-    for world, stats in worlds.items():
-        # one order (hence one colour per controller) in every world's figure: learned, known, none last
-        stats = dict(sorted(stats.items(), key=lambda item: _FIGURE_ORDER.get(item[0].split("-")[0], 4)))
-        path = out / f"{world}_region_of_attraction.png"
-        Image.fromarray(figure_image(roa_figure(stats, f"{world}: region of attraction"))).save(path)
-        print(f"figure: {path}", file=sys.stderr)
-
-
-if __name__ == "__main__":
-    main()

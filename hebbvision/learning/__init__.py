@@ -1,25 +1,46 @@
-"""Learning the control tensors: Hebbian bootstrapping (Algorithm 1), the backprop comparison (the same
-tensors by gradient descent: policy regression, forward-model regression) and their train program."""
+"""Learning the control tensors: Hebbian bootstrapping (Algorithm 1) and the backprop comparison (the same
+tensors by gradient descent: policy regression, forward-model regression), each a ``Learner`` that the
+train program's one loop drives (``hebbvision.programs.train``)."""
 
-from .backprop import make_learner
-from .backprop_model import ForwardModelRegression
-from .backprop_policy import PolicyRegression
-from .bootstrap import Bootstrapper, HeldOut, Plan, learned_controller, prop9_correlations
+from ..config import Config
+from ..simulator import Simulator
+from .backprop import ForwardModelRegression, GradientLearner, PolicyRegression
+from .bootstrap import Bootstrapper, Episodes, Plan, batch_generator
 from .calibration import Reservoir, calibration_factor
+from .forming import cross_with_directions, finish_tensors, prop9_correlations
 from .hebbian import HebbianAccumulator
-from .train import train
+from .heldout import HeldOut, ideal_eye_config, known_geometry_cosines, mean_cosine
+from .learner import Learner, Snapshot
+from .worlds import EpisodeWorlds
 
 __all__ = [
     "Bootstrapper",
+    "EpisodeWorlds",
+    "Episodes",
     "ForwardModelRegression",
+    "GradientLearner",
     "HebbianAccumulator",
     "HeldOut",
+    "Learner",
     "Plan",
     "PolicyRegression",
     "Reservoir",
+    "Snapshot",
+    "batch_generator",
     "calibration_factor",
-    "learned_controller",
+    "cross_with_directions",
+    "finish_tensors",
+    "ideal_eye_config",
+    "known_geometry_cosines",
     "make_learner",
+    "mean_cosine",
     "prop9_correlations",
-    "train",
 ]
+
+
+def make_learner(cfg: Config, sim: Simulator, rank: int = 0, world_size: int = 1) -> Learner:
+    """The learner of ``bootstrap.method`` (and ``backprop.recipe``) on ``sim``, the learning simulator."""
+    if cfg.bootstrap.method == "hebbian":
+        return Bootstrapper(cfg, sim, rank, world_size)
+    recipes = {"policy": PolicyRegression, "model": ForwardModelRegression}
+    return recipes[cfg.backprop.recipe](cfg, sim, world_size)

@@ -18,6 +18,7 @@ calibrated law approximates the true-state PD law -k_p phi - k_d omega in physic
 from __future__ import annotations
 
 import torch
+import torch.distributed as dist
 
 __all__ = ["Reservoir", "calibration_factor"]
 
@@ -50,8 +51,6 @@ class Reservoir:
 
     def merged(self) -> Reservoir:
         """The union over torch.distributed ranks, cut to capacity (a copy when not distributed)."""
-        import torch.distributed as dist
-
         out = Reservoir(self.capacity, self.n)
         out._keep(self.keys, self.y, self.y_dot, self.velocity)
         if not (dist.is_available() and dist.is_initialized()):

@@ -13,6 +13,7 @@ Nothing here reads the eye's directions: only the images and the agent's own com
 from __future__ import annotations
 
 import torch
+import torch.distributed as dist
 from torch import nn
 
 __all__ = ["HebbianAccumulator"]
@@ -135,8 +136,6 @@ class HebbianAccumulator(nn.Module):
     def reduced(self) -> HebbianAccumulator:
         """A copy whose sums are summed over the processes of torch.distributed (a plain copy when not
         distributed): each rank keeps accumulating its own share, so nothing is counted twice."""
-        import torch.distributed as dist
-
         out = HebbianAccumulator(self.n, self.decay).to(self.M_sum.device)
         out.load_state_dict(self.state_dict())
         if dist.is_available() and dist.is_initialized():

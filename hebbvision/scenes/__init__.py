@@ -5,6 +5,7 @@
 """
 
 from . import textures
+from .configured import world_from_config
 from .forest import make_forest
 from .house import make_house
 from .mesh_loader import NoLuminanceError, WorldLoadError, load_world
@@ -27,4 +28,5 @@ __all__ = [
     "register_world",
     "sample_texture",
     "textures",
+    "world_from_config",
 ]

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
+from PIL import Image
 
 __all__ = [
     "SceneObject",
@@ -174,8 +175,6 @@ def _vertex_shaded_luminance(world: World) -> np.ndarray:
 
 def _texture_visual(world: World) -> trimesh.visual.TextureVisuals:
     """TextureVisuals for a world with one texture on every face; flips rows to image (top-down) order."""
-    from PIL import Image
-
     single = world.face_texture is not None and np.all(world.face_texture == 0) and len(world.textures) == 1
     if not single or world.uv is None:
         raise ValueError(f"World {world.name!r}: textured export needs exactly one texture on every face.")

@@ -1,7 +1,6 @@
 """Learning curves at equal episodes: Hebbian bootstrapping against both backprop recipes.
 
-    python -m hebbvision.learning.compare --config configs/forest.yaml --budgets "[512, 1024, 2048]" \\
-        --out runs/compare
+    hebbvision-compare --config configs/forest.yaml --budgets "[512, 1024, 2048]" --out runs/compare
 
 One run per method, with snapshots at the budgets (not one run per budget). Hebbian and the forward-model
 recipe learn from the very same flights (each batch is flown once and given to both: the same poses,
@@ -11,7 +10,7 @@ episodes (each teaches A and B) for policy. At each budget, each method's contro
 
 - ``cosine_tau``, ``cosine_f``: the mean cosine of its command to the known-geometry PD law's on the
   held-out states near the goal (``HeldOut``, as the train program's ``eval/cosine_*``);
-- closed-loop servoing (``hebbvision.evaluation.rollout``): ``runs`` bodies from rest at ``rot_deg``
+- closed-loop servoing (``hebbvision.evaluation.closed_loop``): ``runs`` bodies from rest at ``rot_deg``
   and ``trans_m`` from the goal (the same poses for every method and budget), ``duration`` s in the
   main world at ``eval_subrays`` sub-rays; ``success`` = both errors within ``success_rot_deg`` and
   ``success_trans_m`` over the last ``settle_window_s`` (``success_rot``: the rotation alone); median
@@ -27,36 +26,57 @@ import dataclasses
 import json
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import matplotlib
 import torch
+from tqdm import tqdm
 
-from ..config import ConfigError, atomic_write_text, config_to_dict, parse_args, save_config
+from ..config import Config, ConfigError, config_to_dict, parse_args, save_config, with_subrays
+from ..control import law_from_config, make_law
+from ..evaluation import closed_loop, final_errors, success
 from ..geometry import DEG, random_poses_around
+from ..learning import Bootstrapper, ForwardModelRegression, HeldOut, PolicyRegression, known_geometry_cosines
+from ..rundir import open_writer, peak_rss_mb, write_json
 from ..simulator import Simulator
-from .backprop_model import ForwardModelRegression
-from .backprop_policy import PolicyRegression
-from .bootstrap import Bootstrapper, HeldOut, known_geometry_cosines
-from .train import learning_config
 
-__all__ = ["METHODS", "compare", "main"]
+matplotlib.use("Agg")  # headless: the figure goes to a file and TensorBoard
+import matplotlib.pyplot as plt
+
+__all__ = ["METHODS", "CompareOptions", "compare", "main"]
 
 METHODS = ("hebbian", "backprop-model", "backprop-policy")
 
 
-def _options(parser) -> None:
-    parser.add_argument("--out", type=str, default="runs/compare", help="Output directory (created).")
-    parser.add_argument("--budgets", type=list[int], default=[512, 1024, 2048], help="Episode budgets.")
-    parser.add_argument("--methods", type=list[str], default=list(METHODS), help=f"Any of {METHODS}.")
-    parser.add_argument("--runs", type=int, default=16, help="Closed-loop bodies per evaluation.")
-    parser.add_argument("--rot_deg", type=float, default=5.0, help="Initial rotation error, deg.")
-    parser.add_argument("--trans_m", type=float, default=0.1, help="Initial translation error, m.")
-    parser.add_argument("--duration", type=float, default=8.0, help="Closed-loop duration, s.")
-    parser.add_argument("--success_rot_deg", type=float, default=1.0, help="Success: rotation within, deg.")
-    parser.add_argument("--success_trans_m", type=float, default=0.05, help="Success: translation within, m.")
-    parser.add_argument("--settle_window_s", type=float, default=1.0, help="Success: over the last s.")
-    parser.add_argument("--eval_subrays", type=int | None, default=None, help="Closed-loop K (None: optics).")
-    parser.add_argument("--progress", type=bool, default=True, help="Show progress bars.")
+@dataclass
+class CompareOptions:
+    """Options of hebbvision-compare besides the config."""
+
+    out: str = "runs/compare"
+    """Output directory (created): compare.json, learning_curve.png, config.yaml, tb/."""
+    budgets: list[int] = field(default_factory=lambda: [512, 1024, 2048])
+    """Episode budgets (snapshots of one run per method)."""
+    methods: list[str] = field(default_factory=lambda: list(METHODS))
+    """Any of hebbian, backprop-model, backprop-policy."""
+    runs: int = 16
+    """Closed-loop bodies per evaluation."""
+    rot_deg: float = 5.0
+    """Initial rotation error, deg."""
+    trans_m: float = 0.1
+    """Initial translation error, m."""
+    duration: float = 8.0
+    """Closed-loop duration, s."""
+    success_rot_deg: float = 1.0
+    """Success: rotation within, deg."""
+    success_trans_m: float = 0.05
+    """Success: translation within, m."""
+    settle_window_s: float = 1.0
+    """Success: over the last s."""
+    eval_subrays: int | None = None
+    """Closed-loop K (None: optics.subrays)."""
+    progress: bool = True
+    """Show progress bars."""
 
 
 class _Scorer:
@@ -65,8 +85,7 @@ class _Scorer:
     def __init__(self, cfg, learn_sim, opts):
         self.cfg, self.opts = cfg, opts
         self.heldout = HeldOut.sample(learn_sim, cfg.bootstrap.heldout_states, cfg.run.seed)
-        k = opts["eval_subrays"] or cfg.optics.subrays
-        self.sim = Simulator(dataclasses.replace(cfg, optics=dataclasses.replace(cfg.optics, subrays=k)))
+        self.sim = Simulator(with_subrays(cfg, opts["eval_subrays"]))
         self.goal = self.sim.goal()
         gen = torch.Generator().manual_seed(cfg.run.seed + 4242)
         self.r0, self.p0 = random_poses_around(
@@ -79,8 +98,6 @@ class _Scorer:
         )
 
     def __call__(self, controller, cosines: bool = True) -> dict:
-        from ..evaluation.rollout import closed_loop, final_errors, success
-
         o = self.opts
         out = {}
         if cosines:
@@ -106,16 +123,16 @@ class _Scorer:
 def _shared_flights(cfg, sim, budgets, score, record, bar) -> None:
     """Hebbian and the forward-model recipe on the same flights, snapshots at the budgets."""
     boot = Bootstrapper(cfg, sim)
-    model = ForwardModelRegression(cfg, sim, boot=boot)
+    model = ForwardModelRegression(cfg, sim, flights=boot)
     clock = {"fly": 0.0, "hebbian": 0.0, "backprop-model": 0.0}
     todo, logs = sorted(budgets), {}
     for j in range(boot.plan.total):
         t0 = time.perf_counter()
-        ep = boot.fly_batch(j)
+        ep = boot.fly(j)
         t1 = time.perf_counter()
-        boot.episodes_done += boot.accumulate(ep)
+        boot.learn(j, ep)
         t2 = time.perf_counter()
-        logs.update(model.fit(j, ep))
+        logs.update(model.learn(j, ep))
         t3 = time.perf_counter()
         clock["fly"] += t1 - t0
         clock["hebbian"] += t2 - t1
@@ -127,7 +144,7 @@ def _shared_flights(cfg, sim, budgets, score, record, bar) -> None:
                 seconds = clock["fly"] + clock[name]
                 extra = {k: v for k, v in logs.items() if k.startswith("loss/")} if name != "hebbian" else {}
                 record(name, budget, boot.episodes_done, seconds, score(ctrl), extra)
-    boot._use_world("torque", 0)  # back to the main world (force batches may have left another)
+    sim.set_world(boot.worlds.main)  # back to the main world (force batches may have left another)
 
 
 def _policy_flights(cfg, sim, budgets, score, record, bar) -> None:
@@ -135,7 +152,7 @@ def _policy_flights(cfg, sim, budgets, score, record, bar) -> None:
     todo, seconds, logs = sorted(budgets), 0.0, {}
     for j in learner.remaining_batches():
         t0 = time.perf_counter()
-        logs.update(learner.run_batch(j))
+        logs.update(learner.learn(j, learner.fly(j)))
         seconds += time.perf_counter() - t0  # learning time only, not the scoring below
         bar.update(1)
         while todo and learner.episodes_done >= todo[0]:
@@ -146,11 +163,8 @@ def _policy_flights(cfg, sim, budgets, score, record, bar) -> None:
             )
 
 
-def compare(cfg, opts: dict) -> dict:
+def compare(cfg: Config, opts: dict) -> dict:
     """Run the comparison of module docstring; returns (and writes) the results."""
-    from torch.utils.tensorboard import SummaryWriter
-    from tqdm import tqdm
-
     out = Path(opts["out"])
     unknown = set(opts["methods"]) - set(METHODS)
     if unknown:
@@ -165,7 +179,7 @@ def compare(cfg, opts: dict) -> dict:
         bootstrap=dataclasses.replace(cfg.bootstrap, episodes=-(-top // 2), force_episodes=top // 2),
     )
     save_config(cfg, out / "config.yaml")
-    writer = SummaryWriter(str(out / "tb"))
+    writer = open_writer(out / "tb", cfg)
     results = {"budgets": budgets, "options": {k: v for k, v in opts.items() if k != "out"}, "methods": {}}
 
     def record(name, budget, episodes, seconds, scores, extra):
@@ -176,10 +190,8 @@ def compare(cfg, opts: dict) -> dict:
         writer.add_scalar(f"compare/{name}/seconds", seconds, episodes)
         print(json.dumps({"method": name, **row}), file=sys.stderr, flush=True)
 
-    sim = Simulator(learning_config(cfg))
+    sim = Simulator(with_subrays(cfg, cfg.bootstrap.subrays))
     score = _Scorer(cfg, sim, opts)
-    from ..control import law_from_config, make_law
-
     results["references"] = {
         "known-geometry pd": score(law_from_config(cfg, score.sim.eye, "pd"), cosines=False),
         "none": score(make_law("none", score.sim.eye), cosines=False),
@@ -199,7 +211,7 @@ def compare(cfg, opts: dict) -> dict:
     results["seconds"] = round(time.perf_counter() - start, 1)
     results["peak_rss_mb"] = peak_rss_mb()
     results["config"] = config_to_dict(cfg)
-    atomic_write_text(out / "compare.json", json.dumps(results, indent=2) + "\n")
+    write_json(out / "compare.json", results)
     figure = plot_learning_curve(results, out / "learning_curve.png")
     writer.add_figure("compare/learning_curve", figure)
     writer.close()
@@ -208,21 +220,8 @@ def compare(cfg, opts: dict) -> dict:
     return results
 
 
-def peak_rss_mb() -> float:
-    """Peak resident memory of this process (the renderer's worker processes not included), MB."""
-    import resource
-
-    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # kilobytes on Linux
-    return round(kb / (1024.0 if sys.platform != "darwin" else 1024.0**2), 1)
-
-
 def plot_learning_curve(results: dict, path: Path):
     """Episodes -> cosine (tau, f), success rate, median final rotation and translation error."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     panels = [
         ("cosine_tau", "cosine to known-geometry law, torque"),
         ("cosine_f", "cosine to known-geometry law, force"),
@@ -251,14 +250,7 @@ def plot_learning_curve(results: dict, path: Path):
 
 
 def main(argv: list[str] | None = None) -> int:
-    cfg, opts = parse_args(argv, "python -m hebbvision.learning.compare", __doc__, extra=_options)
-    try:
-        compare(cfg, opts)
-    except ConfigError as err:
-        print(f"compare: error: {err}", file=sys.stderr)
-        return 2
+    """Learning curves at equal episodes: Hebbian bootstrapping against both backprop recipes."""
+    cfg, opts = parse_args(argv, "hebbvision-compare", __doc__, extra=CompareOptions)
+    compare(cfg, opts)
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

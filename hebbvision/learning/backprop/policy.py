@@ -1,5 +1,5 @@
 """Backprop recipe (a), supervised policy regression: the controller itself, A and B as parameters,
-regressed on a true-state PD teacher near the goal (see ``hebbvision.learning.backprop``)."""
+regressed on a true-state PD teacher near the goal (see ``hebbvision.learning.backprop.common``)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,14 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from ..config import ConfigError
-from ..geometry import DEG, random_poses_around, so3_log
-from .backprop import GradientLearner, _seeded
-from .bootstrap import batch_generator, learned_controller, mean_cosine
+from ...config import Config, ConfigError
+from ...control import learned_controller
+from ...episodes import Start, constant, fly
+from ...geometry import DEG, random_poses_around, so3_log
+from ...simulator import Goal, Simulator
+from ..bootstrap import batch_generator
+from ..heldout import mean_cosine
+from .common import GradientLearner, seeded
 
 __all__ = ["PolicyRegression", "PolicySamples", "fly_policy_batch", "teacher_velocities"]
 
@@ -39,7 +43,9 @@ class PolicySamples:
     target_b: torch.Tensor
 
 
-def fly_policy_batch(cfg, sim, goal, size: int, gen: torch.Generator, k_p: float, k_d: float):
+def fly_policy_batch(
+    cfg: Config, sim: Simulator, goal: Goal, size: int, gen: torch.Generator, k_p: float, k_d: float
+) -> PolicySamples:
     """``size`` policy episodes near the goal, coasting (second order: zero command; first order: the
     sampled velocities commanded) for bootstrap.duration through the simulator -> PolicySamples."""
     bp = cfg.backprop
@@ -49,20 +55,19 @@ def fly_policy_batch(cfg, sim, goal, size: int, gen: torch.Generator, k_p: float
     omega = bp.omega_std * torch.randn(size, 3, generator=gen, dtype=sim.dtype)
     v = bp.v_std * torch.randn(size, 3, generator=gen, dtype=sim.dtype)
     omega, v = omega.to(sim.device), v.to(sim.device)
-    sim.reset(r, p, nearness=False)
-    sim.state = sim.state.replace(omega=omega, v=v)
     second = cfg.dynamics.order == "second"
     command = (torch.zeros_like(omega), torch.zeros_like(v)) if second else (omega, v)
-    ys, y_dots, t_a, t_b = [], [], [], []
-    for t in range(max(1, round(cfg.bootstrap.duration / sim.dt))):
-        obs = sim.step(*command, nearness=False)
-        if t >= bp.settle_steps:
+    kept: dict[str, list[torch.Tensor]] = {"y": [], "y_dot": [], "a": [], "b": []}
+
+    def observe(t: int, obs) -> None:
+        if t > bp.settle_steps:  # the photoreceptor filter (reset to rest) has caught up with the motion
             a, b = teacher_velocities(obs.state, goal, k_p, k_d)
-            ys.append(obs.y)
-            y_dots.append(obs.y_dot)
-            t_a.append(a)
-            t_b.append(b)
-    return PolicySamples(size, *(torch.cat(x).float() for x in (ys, y_dots, t_a, t_b)))
+            for key, value in zip(kept, (obs.y, obs.y_dot, a, b)):
+                kept[key].append(value)
+
+    steps = max(1, round(cfg.bootstrap.duration / sim.dt))
+    fly(sim, Start(r, p, omega, v), steps, constant(*command), observe=observe)
+    return PolicySamples(size, *(torch.cat(x).float() for x in kept.values()))
 
 
 class PolicyRegression(GradientLearner):
@@ -70,9 +75,9 @@ class PolicyRegression(GradientLearner):
 
     recipe = "policy"
 
-    def __init__(self, cfg, sim):
+    def __init__(self, cfg: Config, sim: Simulator, world_size: int = 1):
         total = cfg.bootstrap.episodes + cfg.bootstrap.force_episodes
-        super().__init__(cfg, sim, -(-total // cfg.sim.batch_size))
+        super().__init__(cfg, sim, -(-total // cfg.sim.batch_size), world_size)
         self.total_episodes = total
         bp, c = cfg.backprop, cfg.control
         if round(cfg.bootstrap.duration / sim.dt) <= bp.settle_steps:
@@ -106,7 +111,7 @@ class PolicyRegression(GradientLearner):
         parts, left, i = [], self.cfg.backprop.val_episodes, 0
         while left > 0:
             size = min(left, self.cfg.sim.batch_size)
-            gen = _seeded(self.cfg.run.seed, i, 2)
+            gen = seeded(self.cfg.run.seed, i, 2)
             parts.append(fly_policy_batch(self.cfg, self.sim, self.goal, size, gen, self.k_p, self.k_d))
             left, i = left - size, i + 1
         return PolicySamples(
@@ -147,8 +152,7 @@ class PolicyRegression(GradientLearner):
         out["loss/total"] = total
         return out
 
-    def run_batch(self, j: int) -> dict[str, float]:
-        samples = self.fly(j)
+    def learn(self, j: int, samples: PolicySamples) -> dict[str, float]:
         if not bool(self.y_mean_set):
             self._features(samples)
 

@@ -38,9 +38,9 @@ with a (x) y), and the descent then whitens it step by step, which Algorithm 1 d
 with P^-1; on this ill-conditioned problem (the ridged image covariance P + 0.01 <var> I has condition
 number ~1e4 in the forest, measured) that takes many steps, hence backprop.steps_per_batch.
 
-Files: this module (the shared optimizer, schedule, minibatches and checkpoint state),
-``backprop_policy.py``, ``backprop_model.py``, the train program ``backprop_train.py`` and the
-learning-curve comparison ``compare.py``.
+Files: this module (the shared optimizer, schedule, minibatches, checkpoint state and the rest of the
+``Learner`` protocol), ``policy.py``, ``model.py``; the train program is ``hebbvision.programs.train``
+(the same loop as Hebbian bootstrapping) and the learning-curve comparison ``hebbvision.programs.compare``.
 """
 
 from __future__ import annotations
@@ -50,9 +50,14 @@ import math
 import torch
 from torch import nn
 
-from .bootstrap import learned_controller
+from ...checkpoint import CheckpointError
+from ...config import Config, ConfigError
+from ...control import TensorController, learned_controller
+from ...rundir import peak_rss_mb
+from ...simulator import Simulator
+from ..learner import Snapshot
 
-__all__ = ["DEFAULT_LR", "GradientLearner", "make_learner"]
+__all__ = ["DEFAULT_LR", "GradientLearner", "seeded"]
 
 _OPTIMIZERS = {
     "adam": lambda params, lr: torch.optim.Adam(params, lr=lr),
@@ -64,17 +69,26 @@ DEFAULT_LR = {"policy": 3.0, "model": 1.0}
 """backprop.lr = None: the dimensionless peak rate per recipe (measured; see README)."""
 
 
-def _seeded(seed: int, j: int, salt: int) -> torch.Generator:
+def seeded(seed: int, j: int, salt: int) -> torch.Generator:
     """A generator for (run seed, batch j) in its own stream ``salt`` (shuffles, validation episodes)."""
     return torch.Generator().manual_seed(int(seed) * 1_000_003 + j + salt * 100_000_007)
 
 
 class GradientLearner:
-    """What both recipes share: the optimizer and its learning-rate schedule, minibatches, counters."""
+    """What both recipes share: the optimizer and its learning-rate schedule, minibatches, counters, and
+    the ``Learner`` protocol around them (snapshots, checkpoint state, summary)."""
 
+    kind = "backprop"
+    law = "backprop"
     recipe = ""
 
-    def __init__(self, cfg, sim, batches: int):
+    def __init__(self, cfg: Config, sim: Simulator, batches: int, world_size: int = 1):
+        if world_size > 1:
+            raise ConfigError(
+                "bootstrap.method = backprop runs in one process: torchrun splits only Hebbian "
+                "bootstrapping (its sums add across ranks; Adam's steps do not); run hebbvision-train "
+                "without torchrun"
+            )
         self.cfg, self.sim = cfg, sim
         self.total_batches = batches
         self.next_batch = 0
@@ -83,6 +97,7 @@ class GradientLearner:
         self.steps_done = 0
         # natural step sizes, fixed from the first batch (see ``set_scale``); 0 = not yet set
         self.scale = torch.zeros(2, dtype=torch.float64)
+        self._validation = None  # the validation set, flown on first use
 
     def parameters(self) -> dict[str, nn.Parameter]:
         raise NotImplementedError
@@ -112,7 +127,7 @@ class GradientLearner:
     def minibatches(self, count: int, j: int):
         """steps_per_batch index tensors into ``count`` samples: shuffled passes, seeded by batch j."""
         bp = self.cfg.backprop
-        gen = _seeded(self.cfg.run.seed, j, 1)
+        gen = seeded(self.cfg.run.seed, j, 1)
         size = min(bp.minibatch, count)
         passes = -(-(bp.steps_per_batch * size) // count)
         order = torch.cat([torch.randperm(count, generator=gen) for _ in range(passes)])
@@ -137,15 +152,52 @@ class GradientLearner:
         steps = self.cfg.backprop.steps_per_batch
         return {k: v / steps for k, v in sums.items()} | {"train/lr": self.lr()}
 
+    @property
+    def name(self) -> str:
+        return f"backprop-{self.recipe}"
+
     def remaining_batches(self) -> list[int]:
         return list(range(self.next_batch, self.total_batches))
 
-    def controller(self, tensors: dict | None = None):
-        t = tensors or self.tensors()
+    def snapshot(self) -> Snapshot:
+        return Snapshot(self.tensors())
+
+    def controller(self, snapshot: Snapshot | None = None) -> TensorController:
+        t = (snapshot or self.snapshot()).tensors
         return learned_controller(t["A"], t["B"], self.cfg, name="backprop", y_offset=t["y_offset"])
 
+    def scalars(self, snapshot: Snapshot) -> dict[str, float]:
+        """Validation losses on held-out episodes (flown on first use, from their own seeds)."""
+        if self._validation is None:
+            self._validation = self.validation_set()
+        return self.validate(self._validation)
+
+    def histograms(self, snapshot: Snapshot) -> dict[str, torch.Tensor]:
+        return {}
+
+    def summary(self, scalars: dict[str, float]) -> dict:
+        return {
+            "method": "backprop",
+            "recipe": self.recipe,
+            "losses": {k: v for k, v in scalars.items() if k.startswith("loss/")},
+            "cosine_teacher": {k: v for k, v in scalars.items() if k.startswith("eval/cosine_teacher")},
+            "optimizer_steps": self.steps_done,
+            "peak_rss_mb": peak_rss_mb(),
+        }
+
+    def hparams(self) -> tuple[dict, list[str]]:
+        b, bp = self.cfg.bootstrap, self.cfg.backprop
+        settings = {
+            "recipe": self.recipe,
+            "episodes": b.episodes,
+            "force_episodes": b.force_episodes,
+            "lr": bp.lr,
+            "steps_per_batch": bp.steps_per_batch,
+        }
+        return settings, ["cosine_tau", "cosine_f"]
+
     # ---- checkpoints ------------------------------------------------------------------------------
-    def state(self) -> tuple[dict[str, torch.Tensor], dict]:
+    def state(self, snapshot: Snapshot | None = None) -> tuple[dict[str, torch.Tensor], dict]:
         """Tensors and JSON meta to resume: parameters, optimizer state, statistics, counters."""
         data = {f"param.{k}": v.detach() for k, v in self.parameters().items()}
         opt = self.optimizer.state_dict()
@@ -154,14 +206,20 @@ class GradientLearner:
                 data[f"optim.{index}.{key}"] = torch.as_tensor(value)
         data.update({f"stats.{k}": v for k, v in self._stats().items()})
         meta = {
+            "recipe": self.recipe,
+            "optimizer": self.cfg.backprop.optimizer,
             "param_groups": opt["param_groups"],
-            "next_batch": self.next_batch,
-            "episodes": self.episodes_done,
             "optimizer_steps": self.steps_done,
         }
         return data, meta
 
     def load_state(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+        if meta.get("recipe") != self.recipe:
+            raise CheckpointError(
+                f"the checkpoint is of backprop recipe {meta.get('recipe')!r}; resuming recipe "
+                f"{self.recipe!r} needs a checkpoint of that recipe: resume with the config it was "
+                "trained with (its run directory's config.yaml)"
+            )
         with torch.no_grad():
             for key, param in self.parameters().items():
                 param.copy_(tensors[f"param.{key}"])
@@ -174,14 +232,3 @@ class GradientLearner:
         self._load_stats({k[6:]: v for k, v in tensors.items() if k.startswith("stats.")})
         self.next_batch, self.episodes_done = meta["next_batch"], meta["episodes"]
         self.steps_done = meta["optimizer_steps"]
-
-
-def make_learner(cfg, sim) -> GradientLearner:
-    """The backprop learner of ``cfg.backprop.recipe`` on ``sim`` (the learning simulator)."""
-    if cfg.backprop.recipe == "policy":
-        from .backprop_policy import PolicyRegression
-
-        return PolicyRegression(cfg, sim)
-    from .backprop_model import ForwardModelRegression
-
-    return ForwardModelRegression(cfg, sim)

@@ -1,15 +1,19 @@
 """Backprop recipe (b), forward-model regression: the bilinear model y_dot ~ W (a (x) (y - ybar)) fitted
 by gradient descent on exactly the Hebbian episodes, then A, B formed as Algorithm 1 forms them (see
-``hebbvision.learning.backprop``)."""
+``hebbvision.learning.backprop.common``)."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import torch
 from torch import nn
 
-from ..config import ConfigError
-from .backprop import GradientLearner
-from .bootstrap import Bootstrapper, Plan, finish_tensors
+from ...config import Config, ConfigError
+from ...simulator import Simulator
+from ..bootstrap import Bootstrapper, Episodes, Plan
+from ..forming import finish_tensors
+from .common import GradientLearner
 
 __all__ = ["ForwardModelRegression"]
 
@@ -19,15 +23,16 @@ class ForwardModelRegression(GradientLearner):
 
     recipe = "model"
 
-    def __init__(self, cfg, sim, boot: Bootstrapper | None = None):
+    def __init__(self, cfg: Config, sim: Simulator, world_size: int = 1, flights: Bootstrapper | None = None):
         if cfg.bootstrap.remark3:
             raise ConfigError(
                 "bootstrap.remark3 = True is not allowed with bootstrap.method = backprop: Remark 3 builds N "
                 "from M and the known directions, a Hebbian shortcut; the forward model fits N itself"
             )
-        super().__init__(cfg, sim, Plan.from_config(cfg).total)
-        # the same episodes as Hebbian bootstrapping: fly them with a (non-accumulating) Bootstrapper
-        self.boot = boot or Bootstrapper(cfg, sim, accumulate=False)
+        super().__init__(cfg, sim, Plan.from_config(cfg).total, world_size)
+        # the same episodes as Hebbian bootstrapping: fly them with a (non-accumulating) Bootstrapper, or
+        # share ``flights`` (the comparison gives both learners each flown batch)
+        self.boot = flights or Bootstrapper(cfg, sim, accumulate=False)
         n = sim.eye.n
         self.W_M = nn.Parameter(torch.zeros(n, 3, n, device=sim.device))
         self.W_N = nn.Parameter(torch.zeros(n, 3, n, device=sim.device))
@@ -73,7 +78,10 @@ class ForwardModelRegression(GradientLearner):
         out["total"] = err + lam * (w * w).sum() / w.shape[0] if penalty and lam > 0 else err
         return out
 
-    def fit(self, j: int, ep) -> dict[str, float]:
+    def fly(self, j: int) -> Episodes:
+        return self.boot.fly(j)
+
+    def learn(self, j: int, ep: Episodes) -> dict[str, float]:
         """Optimizer steps on one batch of Episodes (already flown), after updating the statistics."""
         self.observe(ep.y)
         name = "M" if ep.kind == "torque" else "N"
@@ -97,14 +105,9 @@ class ForwardModelRegression(GradientLearner):
         self.next_batch = j + 1
         return logs
 
-    def run_batch(self, j: int) -> dict[str, float]:
-        return self.fit(j, self.boot.fly_batch(j))
-
     def validation_set(self) -> dict:
-        """One torque and one force batch of val_episodes from their own seeds (their own reservoirs),
-        flown before training; the simulator is returned to the main world."""
-        import dataclasses
-
+        """One torque and one force batch of val_episodes from their own seeds (their own reservoirs);
+        the simulator is returned to the main world."""
         bp = self.cfg.bootstrap
         size = self.cfg.backprop.val_episodes
         cfg = dataclasses.replace(
@@ -113,11 +116,10 @@ class ForwardModelRegression(GradientLearner):
             bootstrap=dataclasses.replace(bp, episodes=size, force_episodes=size),
             sim=dataclasses.replace(self.cfg.sim, batch_size=size),
         )
+        self.sim.set_world(self.boot.worlds.main)  # the validation batches' main world is the run's
         val_boot = Bootstrapper(cfg, self.sim, accumulate=False)
-        val_boot._world_key = self.boot._world_key
-        out = {ep.kind: ep for ep in (val_boot.fly_batch(0), val_boot.fly_batch(1))}
-        val_boot._use_world("torque", 0)
-        self.boot._world_key = "main"
+        out = {ep.kind: ep for ep in (val_boot.fly(0), val_boot.fly(1))}
+        self.sim.set_world(self.boot.worlds.main)
         return out
 
     def validate(self, val: dict) -> dict[str, float]:

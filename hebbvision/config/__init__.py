@@ -1,0 +1,59 @@
+"""Typed configuration: one dataclass per section, YAML files, command-line overrides.
+
+    cfg = load_config("configs/forest.yaml", ["--dynamics.dt", "0.005"])
+
+Sections: ``physics.py`` (run, dynamics, eye, optics, world, render, sim, control), ``learning.py``
+(bootstrap, backprop), ``evaluation.py`` (eval); ``parse.py`` holds ``Config`` and its parser.
+"""
+
+from .base import ConfigError, require
+from .evaluation import EvalConfig
+from .learning import BackpropConfig, BootstrapConfig
+from .parse import (
+    Config,
+    build_parser,
+    config_from_dict,
+    config_to_dict,
+    config_yaml,
+    load_config,
+    parse_args,
+    save_config,
+    sections,
+    with_subrays,
+)
+from .physics import (
+    ControlConfig,
+    DynamicsConfig,
+    EyeConfig,
+    OpticsConfig,
+    RenderConfig,
+    RunConfig,
+    SimConfig,
+    WorldConfig,
+)
+
+__all__ = [
+    "BackpropConfig",
+    "BootstrapConfig",
+    "Config",
+    "ConfigError",
+    "ControlConfig",
+    "DynamicsConfig",
+    "EvalConfig",
+    "EyeConfig",
+    "OpticsConfig",
+    "RenderConfig",
+    "RunConfig",
+    "SimConfig",
+    "WorldConfig",
+    "build_parser",
+    "config_from_dict",
+    "config_to_dict",
+    "config_yaml",
+    "load_config",
+    "parse_args",
+    "require",
+    "save_config",
+    "sections",
+    "with_subrays",
+]

@@ -1,0 +1,176 @@
+"""The whole configuration: ``Config`` (one field per section), its jsonargparse parser, YAML load and save.
+
+The parser is ``jsonargparse`` (types and unknown keys are checked by it, from the section dataclasses);
+the impossible-value checks live in each section's ``__post_init__`` and name the key, the value and
+what is allowed. The same parser serves the CLI and Python (``load_config``), so a YAML file, a
+``--section.key value`` override and a Python call all resolve the same way.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+from jsonargparse import ArgumentParser, set_parsing_settings
+
+from ..atomic import atomic_write_text
+from .base import ConfigError
+from .evaluation import EvalConfig
+from .learning import BackpropConfig, BootstrapConfig
+from .physics import (
+    ControlConfig,
+    DynamicsConfig,
+    EyeConfig,
+    OpticsConfig,
+    RenderConfig,
+    RunConfig,
+    SimConfig,
+    WorldConfig,
+)
+
+__all__ = [
+    "Config",
+    "build_parser",
+    "config_from_dict",
+    "config_to_dict",
+    "config_yaml",
+    "load_config",
+    "parse_args",
+    "save_config",
+    "sections",
+    "with_subrays",
+]
+
+
+@dataclass
+class Config:
+    """Every setting of a hebbvision run; sections mirror the package's modules."""
+
+    run: RunConfig = field(default_factory=RunConfig)
+    """Seed, device, dtype."""
+    dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
+    """The rigid body and its integration."""
+    eye: EyeConfig = field(default_factory=EyeConfig)
+    """The eye map."""
+    optics: OpticsConfig = field(default_factory=OpticsConfig)
+    """Acceptance, temporal filter, quantization, noise."""
+    world: WorldConfig = field(default_factory=WorldConfig)
+    """The 3D world."""
+    render: RenderConfig = field(default_factory=RenderConfig)
+    """The ray-cast backend."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    """The batched simulator."""
+    control: ControlConfig = field(default_factory=ControlConfig)
+    """The control law and gains."""
+    bootstrap: BootstrapConfig = field(default_factory=BootstrapConfig)
+    """Hebbian bootstrapping and the train program."""
+    backprop: BackpropConfig = field(default_factory=BackpropConfig)
+    """The backprop comparison (bootstrap.method = backprop)."""
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    """The eval program: convergent examples and region of attraction."""
+
+
+def build_parser(prog: str = "hebbvision", description: str = ""):
+    """A jsonargparse parser for ``Config``: ``--config FILE.yaml`` then ``--section.key value`` overrides."""
+    set_parsing_settings(docstring_parse_attribute_docstrings=True)
+    parser = ArgumentParser(prog=prog, description=description, allow_abbrev=False)
+    parser.add_argument("--config", action="config", help="A YAML config file (see configs/).")
+    for name, cls in sections().items():
+        parser.add_class_arguments(cls, name, instantiate=False)
+    return parser
+
+
+def sections() -> dict[str, type]:
+    """Section name -> its dataclass, in the order of ``Config``'s fields."""
+    return {f.name: type(f.default_factory()) for f in dataclasses.fields(Config)}
+
+
+def config_from_dict(values: dict) -> Config:
+    """Nested dict -> Config, running every section's value checks; keys must exist."""
+    built = {}
+    for name, cls in sections().items():
+        given = dict(values.get(name) or {})
+        allowed = [g.name for g in dataclasses.fields(cls)]
+        unknown = set(given) - set(allowed)
+        if unknown:
+            raise ConfigError(f"unknown key(s) {sorted(unknown)} in section '{name}'; allowed: {allowed}")
+        try:
+            built[name] = cls(**given)
+        except ConfigError as err:
+            raise ConfigError(f"{name}.{err}") from None
+    unknown = set(values) - set(built)
+    if unknown:
+        raise ConfigError(f"unknown section(s) {sorted(unknown)}; allowed: {sorted(built)}")
+    return Config(**built)
+
+
+def config_to_dict(cfg: Config) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def parse_args(
+    argv: list[str] | None, prog: str, description: str, extra=None
+) -> tuple[Config, dict]:
+    """Parse a program's command line: returns the Config and the program's own options.
+
+    ``extra``: the program's options dataclass (``--out``, ...; one docstring per field, shown by
+    ``--help``), added at the top level beside the config sections, or a function that adds options to
+    the parser. Value errors exit with status 2 and a message naming the key, as jsonargparse does for
+    unknown keys and wrong types.
+    """
+    parser = build_parser(prog, description)
+    if isinstance(extra, type):
+        parser.add_class_arguments(extra, None, instantiate=False)
+    elif extra is not None:
+        extra(parser)
+    ns = parser.parse_args(argv)
+    values = ns.as_dict()
+    names = sections()
+    try:
+        cfg = config_from_dict({k: v for k, v in values.items() if k in names})
+    except ConfigError as err:
+        parser.error(str(err))
+    options = {k: v for k, v in values.items() if k not in names and k != "config"}
+    return cfg, options
+
+
+def load_config(path: str | os.PathLike | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Python API: a YAML file plus ``["--dynamics.dt", "0.005", ...]`` overrides -> Config.
+
+    Raises ConfigError (instead of exiting) on an unknown key, wrong type or impossible value.
+    """
+    parser = build_parser("load_config")
+    argv = (["--config", str(path)] if path is not None else []) + list(overrides)
+    values = _parse_raising(parser, argv).as_dict()
+    return config_from_dict({k: v for k, v in values.items() if k != "config"})
+
+
+def _parse_raising(parser, argv):
+    parser.exit_on_error = False
+    try:
+        return parser.parse_args(argv)
+    except Exception as err:  # jsonargparse raises ArgumentError with the key in its message
+        raise ConfigError(f"{err} (every key and its type: hebbvision-train --help)") from None
+
+
+def config_yaml(cfg: Config) -> str:
+    """The resolved config as YAML, sections in ``Config``'s order (run dirs, checkpoints, TensorBoard)."""
+    return yaml.safe_dump(config_to_dict(cfg), sort_keys=False)
+
+
+def save_config(cfg: Config, path: str | os.PathLike) -> Path:
+    """Write the resolved config as YAML atomically (temp file + rename); returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return atomic_write_text(path, config_yaml(cfg))
+
+
+def with_subrays(cfg: Config, subrays: int | None) -> Config:
+    """``cfg`` with ``optics.subrays`` replaced by ``subrays`` (None or the same K: ``cfg`` itself): the
+    config a learning (``bootstrap.subrays``) or evaluation (``eval.subrays``) simulator runs with."""
+    if subrays is None or subrays == cfg.optics.subrays:
+        return cfg
+    return dataclasses.replace(cfg, optics=dataclasses.replace(cfg.optics, subrays=subrays))

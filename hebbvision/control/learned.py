@@ -1,0 +1,45 @@
+"""The controller of learned tensors (Hebbian bootstrapping or backprop): the same ``TensorController``
+as the known-geometry laws, with dense, calibrated tensors and the config's gains."""
+
+from __future__ import annotations
+
+import torch
+
+from ..config import Config
+from ..dynamics import BodyParams
+from .controller import Gains, TensorController
+from .tensors import DenseTensor, compute_dtype
+
+__all__ = ["learned_controller"]
+
+
+def learned_controller(
+    a_tensor: torch.Tensor,
+    b_tensor: torch.Tensor,
+    cfg: Config,
+    name: str = "bootstrapped",
+    y_offset: torch.Tensor | None = None,
+    trainable: bool = False,
+    device: str | torch.device | None = None,
+) -> TensorController:
+    """The tensor controller with learned, calibrated tensors (n, 3, n) and the config's gains
+    (``trainable``: the tensors are ``nn.Parameter``s, for the backprop comparison; ``device``: where it
+    will run, default ``run.device``, which resolves ``control.precision: auto``).
+
+    Calibrated tensors estimate velocities in physical units, so the body scales are ||I|| and m
+    (second order) or 1 and 1 (first order), without alpha: the learned law approximates
+    -k_p phi - k_d omega and -k_p p - k_d v directly.
+    """
+    d, c = cfg.dynamics, cfg.control
+    inertia_norm = BodyParams.from_config(d).inertia_norm
+    second = d.order == "second"
+    gains = Gains(c.k_p, c.k_d if second else 0.0, inertia_norm if second else 1.0, d.mass if second else 1.0)
+    compute = compute_dtype(c.precision, cfg.run.device if device is None else device)
+    return TensorController(
+        DenseTensor(a_tensor.float(), trainable, compute_dtype=compute),
+        DenseTensor(b_tensor.float(), trainable, compute_dtype=compute),
+        gains,
+        d.order,
+        name=name,
+        y_offset=y_offset,
+    )

@@ -1,0 +1,133 @@
+"""The one episode runner: start states flown for a number of steps under a policy.
+
+    flight = fly(sim, Start(r0, p0), steps, constant(tau, f), keep=("y", "y_dot"))
+    flight = fly(sim, Start(r0, p0), steps, controlled_by(controller, goal), observe=recorder)
+
+Every loop over ``Simulator.step`` in hebbvision is this one: Hebbian bootstrapping, both backprop
+recipes, held-out states, the eval program's closed loops and the learning-curve comparison. A *policy*
+maps the latest ``Observation`` to the next command (torque and force, or body velocities for the
+first-order system): ``constant`` commands or a controller in closed loop (``controlled_by``).
+``keep`` stacks fields of every step's observation (``y``, ``y_dot``, ``mu``) or state (``omega``,
+``v``, ``rotation``, ``p``) into (steps, B, ...) tensors; ``observe(t, obs)`` sees every observation
+(t = 0 is the reset, t = 1..steps the steps) for anything else a caller needs.
+
+Divergence guards, on every step: a body whose command or state becomes NaN/inf, or whose speed runs
+away (> ``MAX_OMEGA`` rad/s or ``MAX_V`` m/s), is stopped where it was (at rest, its commands zeroed from
+then on) and marked in ``Flight.diverged``; the rest of the batch goes on. With nothing diverging the
+guards change no bit of the flight. The simulator's state changes only through its own methods.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+from .dynamics import NonFiniteStateError
+from .simulator import Goal, Observation, Simulator
+
+__all__ = ["MAX_OMEGA", "MAX_V", "Flight", "Policy", "Start", "constant", "controlled_by", "fly"]
+
+MAX_OMEGA = 1.0e3
+"""rad/s: far beyond any fly (saccades peak near 30 rad/s); a body spinning faster has diverged."""
+MAX_V = 1.0e3
+"""m/s: likewise for translation (a fruit fly flies at most ~1.2 m/s)."""
+
+Policy = Callable[[Observation], tuple[torch.Tensor, torch.Tensor]]
+"""The latest observation -> the next command (a, b), each (B, 3), body frame."""
+
+_STATE_FIELDS = ("omega", "v", "rotation", "p")
+_OBSERVATION_FIELDS = ("y", "y_dot", "mu")
+
+
+@dataclass(frozen=True)
+class Start:
+    """Start states of B bodies: world poses (B, 3, 3) ``rotation``, (B, 3) ``position``; body-frame
+    velocities ``omega``, ``v`` (B, 3), or None for bodies at rest."""
+
+    rotation: torch.Tensor
+    position: torch.Tensor
+    omega: torch.Tensor | None = None
+    v: torch.Tensor | None = None
+
+
+@dataclass(frozen=True)
+class Flight:
+    """One flown batch.
+
+    records:  name -> (steps, B, ...) the fields named in ``keep``, at t = 1..steps
+    diverged: (B,) bool: the body's command or state became non-finite or ran away (stopped since)
+    last:     the last Observation
+    """
+
+    records: dict[str, torch.Tensor]
+    diverged: torch.Tensor
+    last: Observation
+
+
+def constant(a: torch.Tensor, b: torch.Tensor) -> Policy:
+    """The same command (B, 3), (B, 3) at every step."""
+    return lambda obs: (a, b)
+
+
+def controlled_by(controller, goal: Goal, nearness: bool = False) -> Policy:
+    """``controller(y, y_dot, g[, mu])`` in closed loop towards ``goal``'s image (``nearness``: pass the
+    true nearness, for the oracle laws)."""
+    return lambda obs: controller(obs.y, obs.y_dot, goal.y, obs.mu if nearness else None)
+
+
+def fly(
+    sim: Simulator,
+    start: Start,
+    steps: int,
+    policy: Policy,
+    *,
+    keep: tuple[str, ...] = (),
+    observe: Callable[[int, Observation], None] | None = None,
+    nearness: bool = False,
+) -> Flight:
+    """Reset ``sim`` to ``start`` and fly ``steps`` steps under ``policy`` (see the module docstring);
+    under ``torch.no_grad``. ``nearness``: render the true nearness mu (else NaN when K > 1)."""
+    unknown = set(keep) - set(_STATE_FIELDS) - set(_OBSERVATION_FIELDS)
+    if unknown:
+        fields = _OBSERVATION_FIELDS + _STATE_FIELDS
+        raise ValueError(f"keep: unknown field(s) {sorted(unknown)}; any of {fields}")
+    records: dict[str, list[torch.Tensor]] = {name: [] for name in keep}
+    with torch.no_grad():
+        obs = sim.reset(start.rotation, start.position, omega=start.omega, v=start.v, nearness=nearness)
+        diverged = torch.zeros(obs.y.shape[0], dtype=torch.bool, device=obs.y.device)
+        if observe is not None:
+            observe(0, obs)
+        for t in range(1, steps + 1):
+            a, b = policy(obs)
+            obs, diverged = _guarded_step(sim, a, b, diverged, nearness)
+            for name, values in records.items():
+                values.append(getattr(obs.state if name in _STATE_FIELDS else obs, name))
+            if observe is not None:
+                observe(t, obs)
+    return Flight({name: torch.stack(values) for name, values in records.items()}, diverged, obs)
+
+
+def _guarded_step(sim: Simulator, a, b, diverged: torch.Tensor, nearness: bool):
+    """One simulator step with the divergence guards; returns (obs, diverged)."""
+    bad = ~(torch.isfinite(a).all(-1) & torch.isfinite(b).all(-1))
+    diverged, before = diverged | bad, sim.state
+    for _ in range(3):
+        a = torch.where(diverged[:, None], 0.0, a)
+        b = torch.where(diverged[:, None], 0.0, b)
+        try:
+            obs = sim.step(a, b, nearness)
+            break
+        except NonFiniteStateError as err:  # finite but huge commands: the state of those bodies overflowed
+            newly = torch.zeros_like(diverged)
+            newly[err.bodies] = True
+            diverged = diverged | newly
+            sim.stop(diverged)
+    else:
+        raise RuntimeError("the simulator kept producing non-finite states after stopping the bad bodies")
+    s = obs.state
+    runaway = (s.omega.norm(dim=-1) > MAX_OMEGA) | (s.v.norm(dim=-1) > MAX_V)
+    # unconditionally (a no-op for the usual all-False mask): no host round trip in the step
+    sim.stop(runaway & ~diverged, before)
+    return Observation(obs.y, obs.y_dot, obs.mu, sim.state), diverged | runaway

@@ -1,0 +1,144 @@
+"""The runs of one evaluation: their plan, one (controller, batch) work item, and the summary.
+
+The runs, in a fixed global order: run 0 is the convergent example (its full trajectory is kept), then
+``eval.trials`` runs of every level (``roa.levels_from_config``). The eval program
+(``hebbvision.programs.evaluate``) cuts them into simulator batches and flies every (controller, batch)
+item with ``run_item``; ``evaluation_summary`` turns the gathered per-run results into summary.json.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from ..config import Config, config_to_dict
+from .controllers import EvalSetupError
+from .roa import KINDS, Level, initial_poses, level_stats, levels_from_config
+from .rollout import closed_loop, final_errors, settling_time, success
+
+__all__ = ["check_goal", "controller_summary", "evaluation_summary", "plan_runs", "run_item"]
+
+
+def check_goal(sim, goal) -> None:
+    """EvalSetupError unless the goal pose is clear of surfaces by ``sim.clearance``."""
+    if not bool(sim.clear_of_surfaces(goal.rotation[None], goal.position[None])[0]):
+        raise EvalSetupError(
+            f"the goal {goal.position.tolist()} of world {sim.world.name!r} is within sim.clearance = "
+            f"{sim.cfg.sim.clearance} m of a surface (inside an object?): give a free spot with "
+            "--eval.goal_position '[x, y, z]' (world frame, m)"
+        )
+
+
+def plan_runs(sim, goal, cfg: Config) -> tuple[list[Level], torch.Tensor, torch.Tensor, torch.Tensor]:
+    """-> levels, initial rotations (N, 3, 3), positions (N, 3), level index of each run (N,; -1 = the
+    example), in the global run order of the module docstring."""
+    ev, seed = cfg.eval, cfg.run.seed
+    example = Level("example", ev.example_rot_deg, ev.example_trans_m)
+    levels = levels_from_config(ev)
+    poses = [initial_poses(sim, goal, example, 1, seed)]
+    poses += [initial_poses(sim, goal, lv, ev.trials, seed) for lv in levels]
+    index = torch.cat([torch.tensor([-1])] + [torch.full((ev.trials,), i) for i in range(len(levels))])
+    return levels, torch.cat([r for r, _ in poses]), torch.cat([p for _, p in poses]), index
+
+
+def run_item(sim, goal, ctrl, r, p, ev, keep_example: bool, on_step) -> dict:
+    """One (controller, batch) work item -> per-run results (and the example's trajectory if asked)."""
+    start = time.perf_counter()
+    traj = closed_loop(sim, ctrl, r, p, ev.duration, record=keep_example, goal=goal, on_step=on_step)
+    rot, trans = final_errors(traj, ev.settle_window)
+    out = {
+        "final_rot": rot.cpu(),
+        "final_trans": trans.cpu(),
+        "success": success(traj, ev.success_rot_deg, ev.success_trans_m, ev.settle_window).cpu(),
+        "settle": settling_time(traj, ev.success_rot_deg, ev.success_trans_m).cpu(),
+        "diverged": traj.diverged.cpu(),
+        "seconds": time.perf_counter() - start,
+        "agent_steps": traj.batch_size * (len(traj.t) - 1),
+    }
+    if keep_example:
+        out["example"] = {
+            "t": traj.t.numpy(),
+            "rot_err_deg": traj.rot_err_deg[:, 0].double().cpu().numpy(),
+            "trans_err_m": traj.trans_err_m[:, 0].double().cpu().numpy(),
+            "omega": traj.omega[:, 0].double().cpu().numpy(),
+            "v": traj.v[:, 0].double().cpu().numpy(),
+        }
+    return out
+
+
+def controller_summary(items: list[dict], levels: list[Level], index: torch.Tensor) -> dict:
+    """Concatenated per-run results of one controller -> its summary.json entry."""
+    cat = {k: torch.cat([it[k] for it in items]) for k in ("final_rot", "final_trans", "success", "settle")}
+    diverged = torch.cat([it["diverged"] for it in items])
+    roa = index >= 0
+
+    def stats(mask):
+        return level_stats(cat["success"][mask], cat["final_rot"][mask], cat["final_trans"][mask],
+                           cat["settle"][mask])  # fmt: skip
+
+    per_kind = {kind: [] for kind in KINDS}
+    for i, lv in enumerate(levels):
+        per_kind[lv.kind].append({"level": lv.value, "rot_deg": lv.rot_deg, "trans_m": lv.trans_m,
+                                  **stats(index == i)})  # fmt: skip
+    overall = stats(roa)
+    ex = 0  # run 0 is the example
+    return {
+        "success_rate": per_kind,
+        "median_final_rot_err_deg": overall["median_final_rot_err_deg"],
+        "median_final_trans_err_m": overall["median_final_trans_err_m"],
+        "median_settling_time_s": overall["median_settling_time_s"],
+        "successes": overall["successes"],
+        "trials": overall["trials"],
+        "overall_success_rate": overall["success_rate"],
+        "diverged": int(diverged[roa].sum()),
+        "example": {
+            "final_rot_err_deg": _finite(cat["final_rot"][ex]),
+            "final_trans_err_m": _finite(cat["final_trans"][ex]),
+            "settling_time_s": _finite(cat["settle"][ex]),
+            "success": bool(cat["success"][ex]),
+        },
+        "seconds": round(sum(it["seconds"] for it in items), 3),
+        "agent_steps_per_second": round(
+            sum(it["agent_steps"] for it in items) / max(sum(it["seconds"] for it in items), 1e-9), 1
+        ),
+    }
+
+
+def _finite(x: torch.Tensor) -> float | None:
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def evaluation_summary(
+    cfg: Config, controllers, merged, levels, index, n_batches, goal_position, eye
+) -> dict:
+    """summary.json (less the timing) from every (controller, batch) item's results ``merged``."""
+    ev = cfg.eval
+    per_controller = {}
+    for c, e in enumerate(controllers):
+        entry = controller_summary([merged[(c, j)] for j in range(n_batches)], levels, index)
+        entry["checkpoint"] = e.checkpoint
+        per_controller[e.label] = entry
+    w = cfg.world
+    return {
+        "controllers": per_controller,
+        "success": {
+            "rot_deg": ev.success_rot_deg,
+            "trans_m": ev.success_trans_m,
+            "settle_window_s": ev.settle_window,
+            "duration_s": ev.duration,
+            "definition": "not diverged and max error over the last settle_window_s <= both thresholds",
+        },
+        "checkpoints": [e.checkpoint for e in controllers if e.checkpoint is not None],
+        "world": {"name": w.name, "seed": w.seed, "path": w.path, "goal_position": goal_position},
+        "eye": {
+            "name": eye.name,
+            "n": eye.n,
+            "identity": eye.identity(),
+            "permute_seed": cfg.eye.permute_seed,
+        },
+        "subrays": cfg.eval.subrays or cfg.optics.subrays,
+        "config": config_to_dict(cfg),
+    }

@@ -1,0 +1,61 @@
+"""From learned estimates to the controller's tensors (shared by Hebbian bootstrapping and the backprop
+forward-model recipe): the index swap into eq. 10's order, the sign-and-scale calibration, Remark 3's
+shortcut, and Prop. 9's check of what was learned."""
+
+from __future__ import annotations
+
+import torch
+
+from ..control import DenseTensor
+from .calibration import calibration_factor
+from .hebbian import HebbianAccumulator
+
+__all__ = ["cross_with_directions", "finish_tensors", "prop9_correlations"]
+
+
+def finish_tensors(a_raw: torch.Tensor, b_raw: torch.Tensor, y_offset, reservoirs: dict) -> dict:
+    """Learned (n, 3, n) estimates [u = y_dot's index, k, s = y's index] -> the controller's tensors:
+    the index swap into eq. 10's order, then the sign-and-scale calibration on the reservoirs.
+
+    Index trap, decided by measurement: the learned tensor's first index u is the one y_dot occupied,
+    its last the one y occupied; eq. 10 contracts e (which plays y_dot's role) with the *last* index.
+    So swap them: then A ~ S and B ~ grad act on y and are correlated with e, as in the known-geometry
+    law. Contracted literally, A gives the law with its sign flipped (S is anti-self-adjoint), but B
+    gains a spurious term (on the sphere int grad f = 2 int f s, grad is not anti-self-adjoint).
+    Measured at paper scale: learned v-estimate cosine 0.13 -> 0.22, omega 0.88 -> 0.91, servo
+    translation 10 -> 6.5 cm median in 6 s, and both calibration factors become positive.
+
+    Returns raw A, B (swapped), calibration factors, calibrated A, B and y_offset.
+    """
+    a_raw, b_raw = a_raw.permute(2, 1, 0).contiguous(), b_raw.permute(2, 1, 0).contiguous()
+    torque, force = reservoirs["torque"], reservoirs["force"]
+    c_a = calibration_factor(DenseTensor(a_raw), torque, y_offset) if torque.filled() else 1.0
+    c_b = calibration_factor(DenseTensor(b_raw), force, y_offset) if force.filled() else 1.0
+    return {
+        "A_raw": a_raw,
+        "B_raw": b_raw,
+        "c_a": c_a,
+        "c_b": c_b,
+        "A": c_a * a_raw,
+        "B": c_b * b_raw,
+        "y_offset": y_offset,
+    }
+
+
+def cross_with_directions(m: torch.Tensor, directions: torch.Tensor) -> torch.Tensor:
+    """Remark 3: N^{u.}_s = s_u x M^{u.}_s (cross product over the k index). Uses the directions."""
+    s = directions.to(m.dtype)[:, None, :].expand(-1, m.shape[2], -1)  # (n, n_s, 3)
+    return torch.linalg.cross(s, m.transpose(1, 2)).transpose(1, 2)
+
+
+def prop9_correlations(acc: HebbianAccumulator, eye) -> tuple[float, float]:
+    """Pearson correlations of the learned M with S P and of N with grad P (Prop. 9; a diagnostic that
+    uses the known geometry, never part of learning)."""
+    p = acc.P()
+    out = []
+    for learned, op in ((acc.M(), eye.rotation_operator()), (acc.N(), eye.gradient_operator())):
+        predicted = torch.einsum("kut,ts->uks", op.to_dense().to(p), p)
+        a, b = learned.flatten(), predicted.flatten()
+        a, b = a - a.mean(), b - b.mean()
+        out.append(float((a @ b) / (a.norm() * b.norm()).clamp(min=1e-300)))
+    return out[0], out[1]

@@ -1,0 +1,214 @@
+"""The train program (``hebbvision-train``): one training loop for every learning rule.
+
+It drives a ``Learner`` (``hebbvision.learning``: Hebbian bootstrapping, or a backprop recipe) batch by
+batch, with a progress bar, TensorBoard (training scalars every batch; held-out cosines to the
+known-geometry law, the learner's own scalars, receptive-field images and histograms every
+``bootstrap.log_every`` batches), atomic checkpoints every ``bootstrap.checkpoint_every`` batches, at
+the end and on Ctrl-C, exact resume, summary.json and torch.distributed (torchrun: Hebbian sums add
+across ranks; every rank snapshots at the same batch counts, rank 0 writes).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from ..checkpoint import CheckpointError, library_versions, load_checkpoint, save_checkpoint
+from ..config import Config, config_yaml, parse_args, save_config, with_subrays
+from ..learning import HeldOut, Learner, Snapshot, known_geometry_cosines, make_learner
+from ..rundir import deferred_interrupts, distributed, open_writer, sum_over_ranks, write_json
+from ..simulator import Simulator
+from ..tb import receptive_field_images
+
+__all__ = ["CHECKPOINT", "TrainOptions", "main", "resume_from", "save_learner_checkpoint", "train"]
+
+CHECKPOINT = "checkpoint.safetensors"
+
+
+@dataclass
+class TrainOptions:
+    """Options of hebbvision-train besides the config."""
+
+    out: str = "runs/latest"
+    """Run directory (created): checkpoint.safetensors, summary.json, config.yaml, tb/."""
+    resume: str | None = None
+    """Continue from this checkpoint.safetensors (its running sums continue exactly)."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+def save_learner_checkpoint(
+    path: Path, learner: Learner, snap: Snapshot, seconds: float, extra: dict
+) -> None:
+    """The controller's tensors (A, B, y_offset: what ``load_controller`` reads) and everything the
+    learner needs to resume, with the config, the eye's identity, gains and counters; Ctrl-C waits."""
+    cfg, eye, t = learner.cfg, learner.sim.eye, snap.tensors
+    data = {"A": t["A"].float(), "B": t["B"].float()}
+    if t["y_offset"] is not None:
+        data["y_offset"] = t["y_offset"].float()
+    state, own_meta = learner.state(snap)
+    data.update(state)
+    meta = {
+        "kind": learner.kind,
+        "law": learner.law,
+        "n": eye.n,
+        "eye_name": eye.name,
+        "eye_identity": eye.identity(),
+        "config": config_yaml(cfg),
+        "calibration": {"c_a": t["c_a"], "c_b": t["c_b"]},
+        "gains": {"k_p": cfg.control.k_p, "k_d": cfg.control.k_d},
+        "next_batch": learner.next_batch,
+        "episodes": learner.episodes_done,
+        "seconds": seconds,
+        "versions": library_versions(),
+        **own_meta,
+        **extra,
+    }
+    with deferred_interrupts():
+        save_checkpoint(path, data, meta)
+
+
+def resume_from(path: Path, learner: Learner) -> float:
+    """Load a checkpoint of the same kind and eye into ``learner``; returns its seconds of training."""
+    tensors, meta = load_checkpoint(path)
+    if meta.get("kind") != learner.kind:
+        raise CheckpointError(
+            f"{path} is a {meta.get('kind')!r} checkpoint; bootstrap.method = "
+            f"{learner.cfg.bootstrap.method!r} needs a checkpoint of that kind: resume with the config it "
+            "was trained with (its run directory's config.yaml)"
+        )
+    if meta.get("eye_identity") != learner.sim.eye.identity():
+        raise CheckpointError(
+            f"{path} was learned with another eye map ({meta.get('eye_name')}); resume with its config"
+        )
+    try:
+        learner.load_state(tensors, meta)
+    except CheckpointError as err:
+        raise CheckpointError(f"{path}: {err}") from None
+    return float(meta["seconds"])
+
+
+def _log(writer, learner: Learner, snap: Snapshot, heldout: HeldOut, step: int, previous, logs=None) -> dict:
+    """Held-out scalars (common cosines, calibration, tensor change, the learner's own) and, on rank 0,
+    TensorBoard scalars, receptive-field images and histograms; returns the scalars."""
+    t, eye = snap.tensors, learner.sim.eye
+    scalars = dict(logs or {})
+    scalars.update(learner.scalars(snap))
+    cos_tau, cos_f = known_geometry_cosines(learner.cfg, eye, heldout, learner.controller(snap))
+    scalars.update({"eval/cosine_tau": cos_tau, "eval/cosine_f": cos_f})
+    scalars.update({"train/calibration_a": t["c_a"], "train/calibration_b": t["c_b"]})
+    if previous is not None:
+        for key in ("A", "B"):
+            change = (t[key] - previous[key]).norm() / t[key].norm().clamp(min=1e-300)
+            scalars[f"train/tensor_change_{key}"] = float(change)
+    if writer is None:
+        return scalars
+    for tag, value in scalars.items():
+        writer.add_scalar(tag, value, step)
+    frontal = int(eye.directions[:, 0].argmax())
+    for key in ("A", "B"):
+        for tag, image in receptive_field_images(eye, t[key], frontal, key):
+            writer.add_image(tag, image, step, dataformats="HWC")
+        writer.add_histogram(f"tensors/{key}", t[key].float(), step)
+    for tag, values in learner.histograms(snap).items():
+        writer.add_histogram(tag, values, step)
+    return scalars
+
+
+def train(
+    cfg: Config, out: str | os.PathLike, resume: str | os.PathLike | None = None, progress: bool = True
+) -> dict:
+    """Learn A and B with ``bootstrap.method``; writes DIR/checkpoint.safetensors, DIR/summary.json,
+    DIR/tb (rank 0) and returns the summary ({} on other ranks)."""
+    out = Path(out)
+    rank, world_size = distributed()
+    with Simulator(with_subrays(cfg, cfg.bootstrap.subrays)) as sim:
+        learner = make_learner(cfg, sim, rank, world_size)
+        heldout = HeldOut.sample(sim, cfg.bootstrap.heldout_states, cfg.run.seed)  # main world, first
+        seconds_before = resume_from(Path(resume), learner) if resume else 0.0
+        writer = open_writer(out / "tb", cfg, sim.eye, sim.goal().y) if rank == 0 else None
+        return _train_loop(learner, heldout, out, writer, rank, world_size, seconds_before, progress)
+
+
+def _train_loop(learner: Learner, heldout, out: Path, writer, rank, world_size, seconds_before, progress):
+    b = learner.cfg.bootstrap
+    batches = learner.remaining_batches()
+    # every rank snapshots at the same local batch counts (collectives must match): multiples of the
+    # intervals up to the smallest rank's share
+    common = learner.total_batches // world_size if world_size > 1 else len(batches)
+    start, previous, logs, interrupted = time.perf_counter(), None, {}, False
+    episodes_before = learner.episodes_done
+    bar = tqdm(total=len(batches), unit="batch", disable=not progress or rank != 0, desc=learner.name)
+    try:
+        for done, j in enumerate(batches, 1):
+            batch_logs = learner.learn(j, learner.fly(j))
+            logs.update(batch_logs)  # the latest value of every tag (model: M and N batches alternate)
+            rate = (learner.episodes_done - episodes_before) / max(time.perf_counter() - start, 1e-9)
+            bar.update(1)
+            main_loss = next((f"{v:.4g}" for k, v in batch_logs.items() if k.startswith("loss/")), None)
+            bar.set_postfix(episodes_per_s=f"{rate:.1f}", **({"loss": main_loss} if main_loss else {}))
+            if writer is not None:
+                for tag, value in batch_logs.items():  # training scalars every batch: cheap
+                    writer.add_scalar(tag, value, learner.next_batch)
+            log_now, save_now = done % b.log_every == 0, done % b.checkpoint_every == 0
+            if done <= common and (log_now or save_now):
+                snap = learner.snapshot()
+                if log_now:
+                    _log(writer, learner, snap, heldout, learner.next_batch, previous)
+                    previous = {k: snap.tensors[k] for k in ("A", "B")}
+                    if writer is not None:
+                        writer.add_scalar("perf/episodes_per_second", rate, learner.next_batch)
+                if save_now and rank == 0:
+                    seconds = seconds_before + time.perf_counter() - start
+                    save_learner_checkpoint(out / CHECKPOINT, learner, snap, seconds, {})
+    except KeyboardInterrupt:
+        interrupted = True
+        print(
+            f"\ninterrupted after {learner.episodes_done} episodes: writing a checkpoint "
+            "(resume with --resume)"
+        )
+    finally:
+        bar.close()
+    seconds = seconds_before + time.perf_counter() - start
+    snap = learner.snapshot()
+    episodes = sum_over_ranks(learner.episodes_done)
+    if rank != 0:
+        return {}
+    scalars = _log(writer, learner, snap, heldout, learner.next_batch, previous, logs)
+    save_learner_checkpoint(out / CHECKPOINT, learner, snap, seconds, {"interrupted": interrupted})
+    summary = {
+        "episodes": episodes,
+        "seconds": round(seconds, 3),
+        "episodes_per_second": round(episodes / max(seconds, 1e-9), 3),
+        "cosine_tau": scalars["eval/cosine_tau"],
+        "cosine_f": scalars["eval/cosine_f"],
+        **learner.summary(scalars),
+        "calibration": {"c_a": snap.tensors["c_a"], "c_b": snap.tensors["c_b"]},
+        "interrupted": interrupted,
+        "world_size": world_size,
+        "checkpoint": str(out / CHECKPOINT),
+        "eye_identity": learner.sim.eye.identity(),
+    }
+    write_json(out / "summary.json", summary)
+    settings, metrics = learner.hparams()
+    writer.add_hparams(settings, {f"hparam/{k}": summary[k] for k in metrics}, run_name="hparams")
+    writer.close()
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Bootstrap the control tensors (Algorithm 1) in a simulated world; see README."""
+    cfg, options = parse_args(argv, "hebbvision-train", main.__doc__, extra=TrainOptions)
+    out = Path(options["out"])
+    save_config(cfg, out / "config.yaml")
+    summary = train(cfg, out, resume=options["resume"], progress=options["progress"])
+    if summary:
+        print(json.dumps(summary, indent=2))
+        print(f"tensorboard --logdir {out / 'tb'}", file=sys.stderr)
+    return 130 if summary.get("interrupted") else 0

@@ -1,0 +1,68 @@
+"""The view program (``hebbvision-view``): what the eye sees at one pose, as pictures."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from ..config import parse_args, save_config
+from ..geometry import so3_exp
+from ..plotting import save_eye_image
+from ..simulator import Simulator
+
+__all__ = ["ViewOptions", "main"]
+
+
+@dataclass
+class ViewOptions:
+    """Options of hebbvision-view besides the config."""
+
+    out: str = "runs/latest"
+    """Output directory (created): luminance and nearness PNGs, config.yaml."""
+    position: list[float] | None = None
+    """World position [x, y, z] in m (default: the world's goal)."""
+    rpy_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    """Attitude as roll, pitch, yaw in degrees (body +X front, +Y left, +Z up)."""
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Picture what the eye sees: luminance and nearness on cylindrical and Mollweide maps (PNG)."""
+    cfg, options = parse_args(argv, "hebbvision-view", main.__doc__, extra=ViewOptions)
+    out = Path(options["out"])
+    save_config(cfg, out / "config.yaml")
+    roll, pitch, yaw = (math.radians(a) for a in options["rpy_deg"])
+    axes = torch.eye(3, dtype=torch.float64)
+    rotation = so3_exp(yaw * axes[2]) @ so3_exp(pitch * axes[1]) @ so3_exp(roll * axes[0])
+    with Simulator(cfg) as sim:
+        goal = sim.goal(rotation.to(sim.dtype), options["position"])
+        near_max = float(goal.mu.max()) or 1.0
+        title = f"{sim.world.name}: {sim.eye.name} ({sim.eye.n} ommatidia)"
+        written = []
+        for projection in ("cylindrical", "mollweide"):
+            written.append(
+                save_eye_image(
+                    sim.eye,
+                    goal.y,
+                    out / f"luminance_{projection}.png",
+                    projection,
+                    title=f"{title}, luminance",
+                )
+            )
+            written.append(
+                save_eye_image(
+                    sim.eye,
+                    goal.mu,
+                    out / f"nearness_{projection}.png",
+                    projection,
+                    title=f"{title}, nearness",
+                    cmap="viridis",
+                    vmax=near_max,
+                    colorbar_label="nearness (1/m)",
+                )
+            )
+    for path in written:
+        print(path)
+    return 0
