@@ -38,6 +38,7 @@ __all__ = [
 ]
 
 FORMAT = "hebbvision-checkpoint/1"
+_CONTROLLER_SECTIONS = ("run", "dynamics", "eye", "control")
 
 
 class CheckpointError(ValueError):
@@ -122,7 +123,9 @@ def load_controller(
     stored = yaml.safe_load(meta["config"])
     if precision is not None:
         stored.setdefault("control", {})["precision"] = precision
-    cfg = config_from_dict(stored)
+    # only the sections the controller is built from: a checkpoint written by an older hebbvision stays
+    # loadable when another section's keys or checks have changed since (e.g. the eval criteria)
+    cfg = config_from_dict({k: stored[k] for k in _CONTROLLER_SECTIONS if k in stored})
     ctrl = learned_controller(
         tensors["A"],
         tensors["B"],

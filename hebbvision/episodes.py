@@ -14,7 +14,9 @@ first-order system): ``constant`` commands or a controller in closed loop (``con
 Divergence guards, on every step: a body whose command or state becomes NaN/inf, or whose speed runs
 away (> ``MAX_OMEGA`` rad/s or ``MAX_V`` m/s), is stopped where it was (at rest, its commands zeroed from
 then on) and marked in ``Flight.diverged``; the rest of the batch goes on. With nothing diverging the
-guards change no bit of the flight. The simulator's state changes only through its own methods.
+guards change no bit of the flight. ``halt(obs)`` may stop bodies for a reason of the caller's (the
+evaluator's: left the flight box) the same way, marked in ``Flight.halted``. The simulator's state
+changes only through its own methods.
 """
 
 from __future__ import annotations
@@ -58,11 +60,13 @@ class Flight:
 
     records:  name -> (steps, B, ...) the fields named in ``keep``, at t = 1..steps
     diverged: (B,) bool: the body's command or state became non-finite or ran away (stopped since)
+    halted:   (B,) bool: stopped by the caller's ``halt`` (and not diverged)
     last:     the last Observation
     """
 
     records: dict[str, torch.Tensor]
     diverged: torch.Tensor
+    halted: torch.Tensor
     last: Observation
 
 
@@ -85,10 +89,12 @@ def fly(
     *,
     keep: tuple[str, ...] = (),
     observe: Callable[[int, Observation], None] | None = None,
+    halt: Callable[[Observation], torch.Tensor] | None = None,
     nearness: bool = False,
 ) -> Flight:
     """Reset ``sim`` to ``start`` and fly ``steps`` steps under ``policy`` (see the module docstring);
-    under ``torch.no_grad``. ``nearness``: render the true nearness mu (else NaN when K > 1)."""
+    under ``torch.no_grad``. ``halt(obs) -> (B,) bool``: bodies to stop from now on (checked after every
+    step). ``nearness``: render the true nearness mu (else NaN when K > 1)."""
     unknown = set(keep) - set(_STATE_FIELDS) - set(_OBSERVATION_FIELDS)
     if unknown:
         fields = _OBSERVATION_FIELDS + _STATE_FIELDS
@@ -97,16 +103,24 @@ def fly(
     with torch.no_grad():
         obs = sim.reset(start.rotation, start.position, omega=start.omega, v=start.v, nearness=nearness)
         diverged = torch.zeros(obs.y.shape[0], dtype=torch.bool, device=obs.y.device)
+        halted = torch.zeros_like(diverged)
         if observe is not None:
             observe(0, obs)
         for t in range(1, steps + 1):
             a, b = policy(obs)
-            obs, diverged = _guarded_step(sim, a, b, diverged, nearness)
+            obs, diverged = _guarded_step(sim, a, b, diverged | halted, nearness)
+            diverged = diverged & ~halted
+            if halt is not None:
+                newly = halt(obs) & ~diverged & ~halted
+                sim.stop(newly)  # unconditionally (a no-op for an all-False mask): no host round trip
+                halted = halted | newly
+                obs = Observation(obs.y, obs.y_dot, obs.mu, sim.state)
             for name, values in records.items():
                 values.append(getattr(obs.state if name in _STATE_FIELDS else obs, name))
             if observe is not None:
                 observe(t, obs)
-    return Flight({name: torch.stack(values) for name, values in records.items()}, diverged, obs)
+    records = {name: torch.stack(values) for name, values in records.items()}
+    return Flight(records, diverged, halted, obs)
 
 
 def _guarded_step(sim: Simulator, a, b, diverged: torch.Tensor, nearness: bool):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -13,12 +14,17 @@ __all__ = ["EvalConfig"]
 @dataclass
 class EvalConfig:
     """The eval program: convergent examples and the Monte Carlo region of attraction (see
-    hebbvision.evaluation). Every controller sees the same initial conditions (seeded by run.seed)."""
+    hebbvision.evaluation). Every controller sees the same initial conditions (seeded by run.seed).
+
+    A run succeeds when it did not diverge, stayed in the world's flight box, and its settled errors (the
+    largest over the last settle_window s) are at most max(success_rot_deg, success_fraction * theta_0)
+    and max(success_trans_m, success_fraction * d_0), theta_0 and d_0 its initial errors: small in
+    absolute terms *and* most of the way back, judged on both errors whatever the level's kind."""
 
     controllers: list[str] = field(default_factory=lambda: ["checkpoint", "pd", "photometric", "none"])
     """Controllers to compare: checkpoint (every --checkpoint given) and law names (hebbvision.control)."""
     duration: float = 10.0
-    """Length of every run, s, from rest (translation is slow: PD from 0.8 m is at ~0.25 m after 10 s)."""
+    """Length of every run, s, from rest."""
     rot_levels_deg: list[float] = field(default_factory=lambda: [5.0, 10.0, 20.0, 30.0, 45.0, 60.0, 90.0])
     """Region of attraction: initial rotation errors, deg (exact geodesic angle, random axis; p = goal)."""
     trans_levels_m: list[float] = field(default_factory=lambda: [0.25, 0.5, 0.75, 1.0, 1.5])
@@ -29,29 +35,49 @@ class EvalConfig:
     """Region of attraction: joint initial errors, pairs [rotation deg, translation m]."""
     trials: int = 15
     """Monte Carlo runs per level (16 levels x 15 + the example = 241 runs: one batch of 256)."""
-    success_rot_deg: float = 2.0
-    """Success: settled rotation error at most this, deg (2x the paper's ~1 deg; PD settles to 0.4-1.1)."""
-    success_trans_m: float = 0.2
-    """Success: settled translation error at most this, m (PD settles to 5-11 cm; see README)."""
+    success_rot_deg: float = 1.0
+    """Success, absolute part: settled rotation error at most this, deg (Censi's servo criterion, the
+    paper's ~1 deg; a sixth of the fly eye's 5.6 deg mean angle between neighbouring ommatidia)."""
+    success_trans_m: float = 0.1
+    """Success, absolute part: settled translation error at most this, m (Censi's servo criterion; 0.1 m
+    turns the line of sight to the goal's median distance, 4.5 m (forest) and 4.3 m (house), by 1.3 deg)."""
+    success_fraction: float = 0.2
+    """Success, relative part: or at most this fraction of the run's initial error (80 % of the way back)."""
     settle_window: float = 1.0
     """Final error = the largest error over the last settle_window s (settled, not a lucky crossing)."""
     subrays: int | None = 1
-    """Sub-rays per ommatidium during evaluation (None: optics.subrays); K = 1 keeps the eval short."""
+    """Sub-rays per ommatidium during evaluation (None: optics.subrays)."""
     example_rot_deg: float = 10.0
     """Convergent example: initial rotation error, deg (the same initial pose for every controller)."""
     example_trans_m: float = 0.25
     """Convergent example: initial translation error, m."""
-    gains: Literal["checkpoint", "config"] = "checkpoint"
-    """checkpoint: a learned controller keeps the gains it was learned with; config: control.k_p, k_d too."""
+    gains: Literal["matched", "checkpoint", "config"] = "matched"
+    """matched: every law's rotation and translation outputs scaled so that its linearized stiffness and
+    damping at the goal are control.k_p (s^-2) and control.k_d (s^-1) (hebbvision.evaluation.certificate);
+    checkpoint: a learned law keeps the gains it was learned with, known laws control.k_p, k_d; config:
+    control.k_p, k_d for every law (the learned ones too)."""
+    gain_sweep: list[float] = field(default_factory=list)
+    """Matched-gain sweep: stiffness targets k_p (s^-2) to repeat the region of attraction at (damping
+    control.k_d * sqrt(k_p / control.k_p): the same damping ratio); empty: no sweep."""
+    certificate: bool = True
+    """Linearize every law at the goal: gain blocks, closed-loop eigenvalues (needed by gains: matched)."""
+    stop_outside: bool = True
+    """Stop a run when the body leaves the world's flight box (a failure; no further simulation needed)."""
     goal_position: list[float] | None = None
     """World-frame goal [x, y, z], m (default: the world's own; a mesh's is its bounding-box centre)."""
 
     def __post_init__(self):
         require("controllers", self.controllers, len(self.controllers) >= 1, "at least one controller")
-        require("duration", self.duration, self.duration > 0, "a duration > 0 s")
+        require(
+            "duration", self.duration, math.isfinite(self.duration) and self.duration > 0, "a duration > 0 s"
+        )
         require("trials", self.trials, self.trials >= 1, "an integer >= 1")
-        require("success_rot_deg", self.success_rot_deg, self.success_rot_deg > 0, "an angle > 0 deg")
-        require("success_trans_m", self.success_trans_m, self.success_trans_m > 0, "a distance > 0 m")
+        for key in ("success_rot_deg", "success_trans_m"):
+            value = getattr(self, key)
+            require(key, value, math.isfinite(value) and value > 0, "a finite threshold > 0")
+        require(
+            "success_fraction", self.success_fraction, 0 <= self.success_fraction < 1, "a fraction in [0, 1)"
+        )
         require(
             "settle_window",
             self.settle_window,
@@ -59,27 +85,27 @@ class EvalConfig:
             f"a window in [0, duration = {self.duration}) s",
         )
         require("subrays", self.subrays, self.subrays is None or self.subrays >= 1, "None or an integer >= 1")
-        # a level inside the success region would count as a success with no control at all
+        # every level at least twice the absolute threshold, so that success needs real convergence
+        rot_min, trans_min = 2 * self.success_rot_deg, 2 * self.success_trans_m
         require(
             "rot_levels_deg",
             self.rot_levels_deg,
-            all(self.success_rot_deg < x <= 180 for x in self.rot_levels_deg),
-            f"angles in (success_rot_deg = {self.success_rot_deg}, 180] deg",
+            all(rot_min <= x <= 180 for x in self.rot_levels_deg),
+            f"angles in [2 x success_rot_deg = {rot_min}, 180] deg",
         )
         require(
             "trans_levels_m",
             self.trans_levels_m,
-            all(x > self.success_trans_m for x in self.trans_levels_m),
-            f"distances > success_trans_m = {self.success_trans_m} m",
+            all(trans_min <= x < 1e3 for x in self.trans_levels_m),
+            f"distances in [2 x success_trans_m = {trans_min}, 1000) m",
         )
         require(
             "joint_levels",
             self.joint_levels,
             all(
-                len(x) == 2 and self.success_rot_deg < x[0] <= 180 and x[1] > self.success_trans_m
-                for x in self.joint_levels
+                len(x) == 2 and rot_min <= x[0] <= 180 and trans_min <= x[1] < 1e3 for x in self.joint_levels
             ),
-            "pairs [deg, m] beyond both success thresholds",
+            f"pairs [deg, m], each at least twice its success threshold ({rot_min} deg, {trans_min} m)",
         )
         require(
             "rot_levels_deg",
@@ -88,10 +114,34 @@ class EvalConfig:
             "at least one level among rot_levels_deg, trans_levels_m, joint_levels",
         )
         require("example_rot_deg", self.example_rot_deg, 0 <= self.example_rot_deg <= 180, "[0, 180] deg")
-        require("example_trans_m", self.example_trans_m, self.example_trans_m >= 0, "a distance >= 0 m")
+        require(
+            "example_trans_m",
+            self.example_trans_m,
+            math.isfinite(self.example_trans_m) and self.example_trans_m >= 0,
+            "a distance >= 0 m",
+        )
+        require(
+            "gain_sweep",
+            self.gain_sweep,
+            all(math.isfinite(k) and k > 0 for k in self.gain_sweep),
+            "stiffness targets k_p > 0 (s^-2)",
+        )
+        require(
+            "gain_sweep",
+            self.gain_sweep,
+            not self.gain_sweep or self.gains == "matched",
+            "a sweep of matched gains: set eval.gains matched",
+        )
+        require(
+            "certificate",
+            self.certificate,
+            self.certificate or self.gains != "matched",
+            "true when eval.gains = matched (matching needs the linearization)",
+        )
         require(
             "goal_position",
             self.goal_position,
-            self.goal_position is None or len(self.goal_position) == 3,
-            "None or [x, y, z] in m",
+            self.goal_position is None
+            or (len(self.goal_position) == 3 and all(math.isfinite(x) for x in self.goal_position)),
+            "None or finite [x, y, z] in m",
         )

@@ -37,6 +37,7 @@ __all__ = [
     "config_from_dict",
     "config_to_dict",
     "config_yaml",
+    "ideal_eye_config",
     "load_config",
     "parse_args",
     "save_config",
@@ -174,3 +175,12 @@ def with_subrays(cfg: Config, subrays: int | None) -> Config:
     if subrays is None or subrays == cfg.optics.subrays:
         return cfg
     return dataclasses.replace(cfg, optics=dataclasses.replace(cfg.optics, subrays=subrays))
+
+
+def ideal_eye_config(cfg: Config) -> Config:
+    """``cfg`` with an ideal eye (no photoreceptor filter, no quantization, no shot noise) on the
+    first-order system: one step then gives exactly the image motion of the commanded velocity (held-out
+    states, the stability certificate)."""
+    optics = dataclasses.replace(cfg.optics, filter="none", quantize=False, shot_noise_photons=0.0)
+    dynamics = dataclasses.replace(cfg.dynamics, order="first")
+    return dataclasses.replace(cfg, optics=optics, dynamics=dynamics)

@@ -14,6 +14,8 @@ true nearness mu in the B contraction: the exact gradient flow of Prop. 5, an or
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -26,12 +28,29 @@ __all__ = ["Gains", "TensorController"]
 
 @dataclass(frozen=True)
 class Gains:
-    """k_p (proportional, 0 = pure damping), k_d (derivative, s), scales of the two outputs."""
+    """k_p (proportional, 0 = pure damping), k_d (derivative, s), scales of the two outputs; the second
+    output (b: force or linear velocity) may have gains of its own, ``k_p_b``, ``k_d_b`` (gain matching)."""
 
     k_p: float = 1.0
     k_d: float = 0.5
     scale_a: float = 1.0
     scale_b: float = 1.0
+    k_p_b: float | None = None
+    """None: k_p."""
+    k_d_b: float | None = None
+    """None: k_d."""
+
+    def output_b(self) -> tuple[float, float]:
+        """(k_p, k_d) of the second output."""
+        k_p = self.k_p if self.k_p_b is None else self.k_p_b
+        return k_p, self.k_d if self.k_d_b is None else self.k_d_b
+
+    def scaled(self, p_a: float, d_a: float, p_b: float, d_b: float) -> Gains:
+        """These gains with each output's proportional and derivative gains multiplied."""
+        k_p_b, k_d_b = self.output_b()
+        return dataclasses.replace(
+            self, k_p=self.k_p * p_a, k_d=self.k_d * d_a, k_p_b=k_p_b * p_b, k_d_b=k_d_b * d_b
+        )
 
 
 class TensorController(nn.Module):
@@ -59,10 +78,20 @@ class TensorController(nn.Module):
             "y_offset", torch.zeros(self.n) if y_offset is None else y_offset.clone().float()
         )
 
-    def error_signal(self, y: torch.Tensor, y_dot: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
-        """(B, n) e = k_p (g - y) - k_d y_dot."""
-        e = -self.gains.k_d * y_dot
-        return e + self.gains.k_p * (g - y) if self.gains.k_p else e
+    def error_signal(
+        self, y: torch.Tensor, y_dot: torch.Tensor, g: torch.Tensor, gains: tuple[float, float] | None = None
+    ) -> torch.Tensor:
+        """(B, n) e = k_p (g - y) - k_d y_dot, with the first output's gains unless ``gains`` = (k_p, k_d)."""
+        k_p, k_d = (self.gains.k_p, self.gains.k_d) if gains is None else gains
+        e = -k_d * y_dot
+        return e + k_p * (g - y) if k_p else e
+
+    def with_output_gains(self, p_a: float, d_a: float, p_b: float, d_b: float) -> TensorController:
+        """A copy (sharing the tensors) whose outputs' proportional and derivative gains are multiplied
+        by these factors (gain matching: ``hebbvision.evaluation.certificate``)."""
+        out = copy.copy(self)
+        out.gains = self.gains.scaled(p_a, d_a, p_b, d_b)
+        return out
 
     def forward(
         self, y: torch.Tensor, y_dot: torch.Tensor, g: torch.Tensor, mu: torch.Tensor | None = None
@@ -74,6 +103,8 @@ class TensorController(nn.Module):
             )
         g = g.expand_as(y)
         e = self.error_signal(y, y_dot, g)
+        gains_b = self.gains.output_b()
+        e_b = e if gains_b == (self.gains.k_p, self.gains.k_d) else self.error_signal(y, y_dot, g, gains_b)
         zeros = torch.zeros(y.shape[0], 3, dtype=y.dtype, device=y.device)
         y = y - self.y_offset.to(y)
         a = self.gains.scale_a * self.A(y, e) if self.A is not None else zeros
@@ -82,7 +113,7 @@ class TensorController(nn.Module):
         else:
             if self.nearness_weighted and mu is None:
                 raise ValueError(f"controller {self.name!r} is an oracle law: pass the true nearness mu")
-            b = self.gains.scale_b * self.B(y, e, mu if self.nearness_weighted else None)
+            b = self.gains.scale_b * self.B(y, e_b, mu if self.nearness_weighted else None)
         return a, b
 
     def velocity_estimates(self, y: torch.Tensor, y_dot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -16,6 +16,8 @@ Unlike the bio-plausible laws it solves a 6x6 system per image and needs the tru
 
 from __future__ import annotations
 
+import copy
+
 import torch
 from torch import nn
 
@@ -44,6 +46,8 @@ class PhotometricServo(nn.Module):
     ):
         super().__init__()
         self.eye, self.gain, self.k_d, self.order = eye, gain, k_d, order
+        # per-output multipliers of the proportional and derivative parts (gain matching)
+        self.output_scales = (1.0, 1.0, 1.0, 1.0)
         self.inertia_norm, self.mass, self.lm_damping = inertia_norm, mass, lm_damping
         self.register_buffer("weights", eye.solid_angles.float())
         self.n = eye.n
@@ -59,9 +63,18 @@ class PhotometricServo(nn.Module):
         scale = H.diagonal(dim1=1, dim2=2).mean(-1)[:, None, None]
         lm = H + self.lm_damping * torch.diag_embed(H.diagonal(dim1=1, dim2=2)) + 1e-9 * scale * eye6
         step = -self.gain * torch.linalg.solve(lm, (Lw.transpose(1, 2) @ (y - g)[..., None]))[..., 0]
+        p_a, d_a, p_b, d_b = self.output_scales
         if self.order == "first":
-            return step[:, :3], step[:, 3:]
+            return p_a * step[:, :3], p_b * step[:, 3:]
         xi_hat = torch.linalg.solve(H + 1e-6 * scale * eye6, Lw.transpose(1, 2) @ y_dot[..., None])[..., 0]
-        tau = self.inertia_norm * (step[:, :3] - self.k_d * xi_hat[:, :3])
-        f = self.mass * (step[:, 3:] - self.k_d * xi_hat[:, 3:])
+        tau = self.inertia_norm * (p_a * step[:, :3] - d_a * self.k_d * xi_hat[:, :3])
+        f = self.mass * (p_b * step[:, 3:] - d_b * self.k_d * xi_hat[:, 3:])
         return tau, f
+
+    def with_output_gains(self, p_a: float, d_a: float, p_b: float, d_b: float) -> PhotometricServo:
+        """A copy whose outputs' proportional (servo step) and derivative (velocity damping) parts are
+        multiplied by these factors (gain matching: ``hebbvision.evaluation.certificate``)."""
+        out = copy.copy(self)
+        old = self.output_scales
+        out.output_scales = (old[0] * p_a, old[1] * d_a, old[2] * p_b, old[3] * d_b)
+        return out

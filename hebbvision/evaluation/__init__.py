@@ -1,17 +1,20 @@
 """Evaluating controllers: closed-loop runs, the Monte Carlo region of attraction, summaries, figures.
 
 ``closed_loop`` (rollout.py) is the building block: a batch of bodies from rest at given poses servoing
-to the goal, with per-step errors; ``success`` and ``settling_time`` judge it. ``runs.py`` plans the runs
-of one evaluation and summarizes them; the eval program that flies them is ``hebbvision.programs.evaluate``.
+to the goal, with per-step errors; ``success`` and ``settling_time`` judge it against ``Criteria``.
+``runs.py`` plans the runs of one evaluation and summarizes them (``stats.py``: intervals, medians over
+all runs, paired tests); ``certificate.py`` linearizes a law at the goal and ``matching.py`` matches
+every law's gains from it. The eval program that flies them is ``hebbvision.programs.evaluate``.
 """
 
 from .controllers import EvalSetupError, Evaluated, build_controllers, checkpoint_identity
 from .roa import KINDS, Level, initial_poses, level_stats, levels_from_config, wilson_interval
-from .rollout import Trajectory, closed_loop, final_errors, settling_time, success
-from .runs import check_goal, controller_summary, evaluation_summary, plan_runs, run_item
+from .rollout import Criteria, Trajectory, closed_loop, final_errors, settling_time, success
+from .runs import check_goal, controller_summary, evaluation_summary, paired_summary, plan_runs, run_item
 
 __all__ = [
     "KINDS",
+    "Criteria",
     "EvalSetupError",
     "Evaluated",
     "Level",
@@ -26,6 +29,7 @@ __all__ = [
     "initial_poses",
     "level_stats",
     "levels_from_config",
+    "paired_summary",
     "plan_runs",
     "run_item",
     "settling_time",

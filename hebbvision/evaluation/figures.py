@@ -4,6 +4,8 @@
 speed against time, one line per controller, all from the same initial pose.
 ``roa_figure``: Fig. 3e / j: success rate against the initial error level with Wilson 95 % intervals, one
 line per controller, for rotation, translation and joint levels.
+``certificate_figure``: each controller's closed-loop eigenvalues at the goal in the complex plane, and the
+mean restoring gains of its linearization (stiffness s^-2, damping s^-1) per block.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import numpy as np
 
 from .roa import KINDS
 
-__all__ = ["convergent_figure", "in_figure_order", "roa_figure"]
+__all__ = ["certificate_figure", "convergent_figure", "in_figure_order", "roa_figure"]
 
 _XLABEL = {
     "rotation": "initial rotation error (deg)",
@@ -96,3 +98,34 @@ def in_figure_order(stats: dict) -> dict:
     """``stats`` (controller label -> anything) in one order for every figure, hence one colour per
     controller across worlds: learned laws first, then the known-geometry laws, no control last."""
     return dict(sorted(stats.items(), key=lambda item: _FIGURE_ORDER.get(item[0].split("-")[0], 4)))
+
+
+_GAIN_BLOCKS = ("stiffness_rot", "damping_rot", "stiffness_trans", "damping_trans")
+
+
+def certificate_figure(certificates: dict[str, dict], title: str = ""):
+    """``certificates``: label -> summary.json's ``certificate`` (eigenvalues_real / _imag, mean_gains)
+    -> a 1 x 2 Figure: eigenvalues (stable where Re < 0) and the mean gain of each block."""
+    fig, (ax_eig, ax_gain) = plt.subplots(1, 2, figsize=(12, 4.5))
+    labels = list(certificates)
+    width = 0.8 / max(1, len(labels))
+    for i, (label, cert) in enumerate(certificates.items()):
+        ax_eig.scatter(cert["eigenvalues_real"], cert["eigenvalues_imag"], label=label, s=25, alpha=0.8)
+        gains = [cert["mean_gains"].get(block, np.nan) for block in _GAIN_BLOCKS]
+        ax_gain.bar(
+            np.arange(len(_GAIN_BLOCKS)) + (i - (len(labels) - 1) / 2) * width, gains, width, label=label
+        )
+    ax_eig.axvline(0, color="k", lw=0.8)
+    ax_eig.set_xlabel("Re λ (1/s)")
+    ax_eig.set_ylabel("Im λ (1/s)")
+    ax_eig.set_title("closed-loop eigenvalues (stable: all Re λ < 0)")
+    ax_eig.grid(True, alpha=0.3)
+    ax_eig.legend(fontsize=8)
+    ax_gain.set_xticks(range(len(_GAIN_BLOCKS)), [b.replace("_", "\n") for b in _GAIN_BLOCKS])
+    ax_gain.axhline(0, color="k", lw=0.8)
+    ax_gain.set_ylabel("mean restoring gain (trace / 3): s^-2 stiffness, s^-1 damping")
+    ax_gain.set_title("linearized law per unit inertia and mass")
+    ax_gain.grid(True, axis="y", alpha=0.3)
+    fig.suptitle(title or "stability certificate")
+    fig.tight_layout()
+    return fig

@@ -10,14 +10,13 @@ box (its declared open space: in the forest it ends 0.3 m above the ground) or w
 of a surface is redrawn in another random direction: the distance stays exact, the directions are
 uniform over the free ones.
 
-Success statistics: the success rate of a level with its Wilson 95 % interval (better than the normal
-approximation at the 0 % and 100 % rates a region of attraction is made of), and medians over the
-successful runs of the settled final errors and the settling time.
+Success statistics (``stats.py``): the success rate of a level with its Wilson 95 % interval, medians of
+the settled final errors over *all* its runs (a failed run counts with its final error, a diverged one
+as +inf) and the median settling time of its successful runs (a failed run has none).
 """
 
 from __future__ import annotations
 
-import math
 import zlib
 from dataclasses import dataclass
 
@@ -26,12 +25,11 @@ import torch
 
 from ..geometry import DEG, random_poses_around, random_unit_vectors
 from .controllers import EvalSetupError
+from .stats import median_all, wilson_interval
 
 __all__ = ["KINDS", "Level", "initial_poses", "level_stats", "levels_from_config", "wilson_interval"]
 
 KINDS = ("rotation", "translation", "joint")
-Z95 = 1.959963984540054
-"""The standard normal 97.5 % quantile: two-sided 95 %."""
 
 
 @dataclass(frozen=True)
@@ -95,33 +93,17 @@ def initial_poses(sim, goal, level: Level, n: int, run_seed: int, max_tries: int
     )
 
 
-def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion -> (low, high) in [0, 1].
-
-    ``(p + z^2/2n -+ z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)`` with p = successes / trials.
-    """
-    if trials <= 0:
-        return 0.0, 1.0
-    p, n, z2 = successes / trials, trials, z * z
-    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
-    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
-    # at 0 and n successes the bound is exactly 0 or 1; rounding would leave 1e-17 there
-    low = 0.0 if successes == 0 else max(0.0, centre - half)
-    high = 1.0 if successes == trials else min(1.0, centre + half)
-    return low, high
-
-
 def _median(values: torch.Tensor) -> float | None:
-    """Median (the mean of the two middle values for an even count; torch.median takes the lower one);
-    None for no values (JSON null)."""
+    """Median of the finite values (the mean of the two middle values for an even count); None if none."""
     v = values.double().cpu().numpy()
     v = v[np.isfinite(v)]
     return float(np.median(v)) if v.size else None
 
 
 def level_stats(ok: torch.Tensor, rot: torch.Tensor, trans: torch.Tensor, settle: torch.Tensor) -> dict:
-    """(N,) success flags, settled final errors (deg, m) and settling times (s) of one group of runs ->
-    counts, success rate with its Wilson 95 % interval, and medians over the successful runs."""
+    """(N,) success flags, settled final errors (deg, m; +inf diverged) and settling times (s; NaN for
+    failures) of one group of runs -> counts, success rate with its Wilson 95 % interval, medians of the
+    final errors over all runs and of the settling time over the successful ones."""
     k, n = int(ok.sum()), int(ok.numel())
     low, high = wilson_interval(k, n)
     return {
@@ -130,7 +112,7 @@ def level_stats(ok: torch.Tensor, rot: torch.Tensor, trans: torch.Tensor, settle
         "success_rate": k / n if n else None,
         "ci_low": low,
         "ci_high": high,
-        "median_final_rot_err_deg": _median(rot[ok]),
-        "median_final_trans_err_m": _median(trans[ok]),
+        "median_final_rot_err_deg": median_all(rot),
+        "median_final_trans_err_m": median_all(trans),
         "median_settling_time_s": _median(settle[ok]),
     }

@@ -16,9 +16,17 @@ import torch
 from ..config import Config, config_to_dict
 from .controllers import EvalSetupError
 from .roa import KINDS, Level, initial_poses, level_stats, levels_from_config
-from .rollout import closed_loop, final_errors, settling_time, success
+from .rollout import Criteria, closed_loop, final_errors, settling_time, success
+from .stats import paired_tests
 
-__all__ = ["check_goal", "controller_summary", "evaluation_summary", "plan_runs", "run_item"]
+__all__ = [
+    "check_goal",
+    "controller_summary",
+    "evaluation_summary",
+    "paired_summary",
+    "plan_runs",
+    "run_item",
+]
 
 
 def check_goal(sim, goal) -> None:
@@ -46,14 +54,19 @@ def plan_runs(sim, goal, cfg: Config) -> tuple[list[Level], torch.Tensor, torch.
 def run_item(sim, goal, ctrl, r, p, ev, keep_example: bool, on_step) -> dict:
     """One (controller, batch) work item -> per-run results (and the example's trajectory if asked)."""
     start = time.perf_counter()
-    traj = closed_loop(sim, ctrl, r, p, ev.duration, record=keep_example, goal=goal, on_step=on_step)
+    box = sim.world.flight_box if ev.stop_outside else None
+    traj = closed_loop(
+        sim, ctrl, r, p, ev.duration, record=keep_example, goal=goal, on_step=on_step, flight_box=box
+    )
+    criteria = Criteria.from_config(ev)
     rot, trans = final_errors(traj, ev.settle_window)
     out = {
         "final_rot": rot.cpu(),
         "final_trans": trans.cpu(),
-        "success": success(traj, ev.success_rot_deg, ev.success_trans_m, ev.settle_window).cpu(),
-        "settle": settling_time(traj, ev.success_rot_deg, ev.success_trans_m).cpu(),
+        "success": success(traj, criteria).cpu(),
+        "settle": settling_time(traj, criteria).cpu(),
         "diverged": traj.diverged.cpu(),
+        "left_box": traj.left_box.cpu() if traj.left_box is not None else torch.zeros_like(traj.diverged),
         "seconds": time.perf_counter() - start,
         "agent_steps": traj.batch_size * (len(traj.t) - 1),
     }
@@ -72,6 +85,7 @@ def controller_summary(items: list[dict], levels: list[Level], index: torch.Tens
     """Concatenated per-run results of one controller -> its summary.json entry."""
     cat = {k: torch.cat([it[k] for it in items]) for k in ("final_rot", "final_trans", "success", "settle")}
     diverged = torch.cat([it["diverged"] for it in items])
+    left_box = torch.cat([it["left_box"] for it in items])
     roa = index >= 0
 
     def stats(mask):
@@ -93,6 +107,8 @@ def controller_summary(items: list[dict], levels: list[Level], index: torch.Tens
         "trials": overall["trials"],
         "overall_success_rate": overall["success_rate"],
         "diverged": int(diverged[roa].sum()),
+        "left_box": int(left_box[roa].sum()),
+        "runs": {"success": "".join("1" if ok else "0" for ok in cat["success"].tolist())},
         "example": {
             "final_rot_err_deg": _finite(cat["final_rot"][ex]),
             "final_trans_err_m": _finite(cat["final_trans"][ex]),
@@ -111,26 +127,45 @@ def _finite(x: torch.Tensor) -> float | None:
     return x if np.isfinite(x) else None
 
 
+def paired_summary(labels: list[str], items: dict, levels: list[Level], index: torch.Tensor) -> dict:
+    """McNemar's exact test between every pair of controllers (``labels`` in order; ``items``: label ->
+    its batches' results in run order), per level and over all levels."""
+    successes = {label: torch.cat([it["success"] for it in items[label]]) for label in labels}
+    groups = {"all levels": index >= 0}
+    for i, lv in enumerate(levels):
+        groups[f"{lv.kind} {lv.value}"] = index == i
+    return paired_tests(successes, groups)
+
+
 def evaluation_summary(
-    cfg: Config, controllers, merged, levels, index, n_batches, goal_position, eye
+    cfg: Config, controllers, merged, levels, index, n_batches, goal_position, eye, linearization=None
 ) -> dict:
-    """summary.json (less the timing) from every (controller, batch) item's results ``merged``."""
+    """summary.json (less the timing) from every (controller, batch) item's results ``merged``;
+    ``linearization``: label -> certificate / gain-matching entries (``matching.prepare``)."""
     ev = cfg.eval
-    per_controller = {}
+    per_controller, items = {}, {}
     for c, e in enumerate(controllers):
-        entry = controller_summary([merged[(c, j)] for j in range(n_batches)], levels, index)
+        items[e.label] = [merged[(c, j)] for j in range(n_batches)]
+        entry = controller_summary(items[e.label], levels, index)
         entry["checkpoint"] = e.checkpoint
+        entry.update((linearization or {}).get(e.label, {}))
         per_controller[e.label] = entry
     w = cfg.world
     return {
         "controllers": per_controller,
+        "paired_tests": paired_summary(list(items), items, levels, index),
+        "runs": {"level_index": index.tolist()},
         "success": {
             "rot_deg": ev.success_rot_deg,
             "trans_m": ev.success_trans_m,
+            "fraction": ev.success_fraction,
             "settle_window_s": ev.settle_window,
             "duration_s": ev.duration,
-            "definition": "not diverged and max error over the last settle_window_s <= both thresholds",
+            "definition": "not diverged, inside the flight box, and the max error over the last "
+            "settle_window_s <= max(rot_deg, fraction * initial rotation error) and <= max(trans_m, "
+            "fraction * initial translation error)",
         },
+        "gains": ev.gains,
         "checkpoints": [e.checkpoint for e in controllers if e.checkpoint is not None],
         "world": {"name": w.name, "seed": w.seed, "path": w.path, "goal_position": goal_position},
         "eye": {

@@ -9,7 +9,7 @@ from .bootstrap import Bootstrapper, Episodes, Plan, batch_generator
 from .calibration import Reservoir, calibration_factor
 from .forming import cross_with_directions, finish_tensors, prop9_correlations
 from .hebbian import HebbianAccumulator
-from .heldout import HeldOut, ideal_eye_config, known_geometry_cosines, mean_cosine
+from .heldout import HeldOut, known_geometry_cosines, mean_cosine
 from .learner import Learner, Snapshot
 from .worlds import EpisodeWorlds
 
@@ -30,7 +30,6 @@ __all__ = [
     "calibration_factor",
     "cross_with_directions",
     "finish_tensors",
-    "ideal_eye_config",
     "known_geometry_cosines",
     "make_learner",
     "mean_cosine",

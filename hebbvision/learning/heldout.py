@@ -8,26 +8,17 @@ alone. Learned laws are compared with the known-geometry PD law on these identic
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import torch
 
-from ..config import Config
+from ..config import Config, ideal_eye_config
 from ..control import law_from_config
 from ..episodes import Start, constant, fly
 from ..geometry import DEG, random_poses_around
 from ..simulator import Simulator
 
-__all__ = ["HeldOut", "ideal_eye_config", "known_geometry_cosines", "mean_cosine"]
-
-
-def ideal_eye_config(cfg: Config) -> Config:
-    """``cfg`` with an ideal eye (no photoreceptor filter, no quantization, no shot noise) on the
-    first-order system: one step then gives exactly the image motion of the commanded velocity."""
-    optics = dataclasses.replace(cfg.optics, filter="none", quantize=False, shot_noise_photons=0.0)
-    dynamics = dataclasses.replace(cfg.dynamics, order="first")
-    return dataclasses.replace(cfg, optics=optics, dynamics=dynamics)
+__all__ = ["HeldOut", "known_geometry_cosines", "mean_cosine"]
 
 
 @dataclass

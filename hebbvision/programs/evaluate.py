@@ -11,6 +11,7 @@ results and writes DIR/summary.json, DIR/results.md, DIR/figures/*.png and DIR/t
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import tempfile
@@ -24,9 +25,18 @@ from tqdm import tqdm
 
 from ..checkpoint import load_checkpoint
 from ..config import Config, parse_args, save_config, with_subrays
-from ..evaluation import build_controllers, check_goal, evaluation_summary, plan_runs, run_item
-from ..evaluation.figures import convergent_figure, roa_figure
-from ..evaluation.table import markdown_table
+from ..evaluation import (
+    build_controllers,
+    check_goal,
+    controller_summary,
+    evaluation_summary,
+    matching,
+    plan_runs,
+    run_item,
+)
+from ..evaluation.certificate import probe
+from ..evaluation.figures import certificate_figure, convergent_figure, roa_figure
+from ..evaluation.table import basin_extent, level_table, markdown_table
 from ..eye import eye_from_config
 from ..rundir import atomic_write_text, distributed, gather_objects, open_writer, write_json
 from ..scenes import world_from_config
@@ -62,7 +72,8 @@ def _add_options(parser) -> None:
 
 def evaluate(cfg: Config, out: str | os.PathLike, checkpoints=(), progress: bool = True) -> dict:
     """Evaluate ``cfg.eval.controllers`` (with the ``checkpoints`` for ``checkpoint``) in ``cfg``'s world;
-    writes DIR/summary.json, DIR/figures, DIR/tb on rank 0 and returns the summary ({} on other ranks).
+    writes DIR/summary.json, DIR/results.md, DIR/figures, DIR/tb on rank 0 and returns the summary ({} on
+    other ranks).
 
     Raises EvalSetupError / CheckpointError before any simulation if the setup is wrong.
     """
@@ -71,39 +82,97 @@ def evaluate(cfg: Config, out: str | os.PathLike, checkpoints=(), progress: bool
     eye = eye_from_config(cfg.eye)
     controllers = build_controllers(cfg, eye, list(checkpoints))  # fails fast: names, orders, eyes
     ev, out = cfg.eval, Path(out)
-    world = world_from_config(cfg.world, cfg.eval.goal_position)
-    with Simulator(with_subrays(cfg, ev.subrays), world=world, eye=eye) as sim:
+    world = world_from_config(cfg.world, ev.goal_position)
+    sim_cfg = with_subrays(cfg, ev.subrays)
+    with Simulator(sim_cfg, world=world, eye=eye) as sim:
         goal = sim.goal()
         check_goal(sim, goal)
         levels, r0, p0, index = plan_runs(sim, goal, cfg)
+        modules = {e.label: e.module for e in controllers}
+        certificates = reference = scales = None
+        if ev.certificate:  # the linearization at the goal; matching scales every law to the same gains
+            views = probe(sim_cfg, world, eye, goal.rotation, goal.position)
+            certificates, reference = matching.linearize(sim_cfg, controllers, views, eye)
+            if ev.gains == "matched":
+                modules, scales = matching.match(
+                    controllers, certificates, cfg, cfg.control.k_p, cfg.control.k_d
+                )
         if rank == 0:
             save_config(cfg, out / "config.yaml")  # only now: a setup error leaves an existing DIR untouched
-        size = cfg.sim.batch_size
-        batches = [slice(s, min(s + size, len(index))) for s in range(0, len(index), size)]
-        items = [(c, j) for c in range(len(controllers)) for j in range(len(batches))]
-        mine = items[rank::world_size]
-        steps = max(1, round(ev.duration / sim.dt))
-        bar = tqdm(total=len(mine) * steps, unit="step", disable=not progress or rank != 0, desc="eval")
-        results = {}
-        try:
-            for c, j in mine:
-                bar.set_postfix(controller=controllers[c].label, batch=j)
-                sl = batches[j]
-                results[(c, j)] = run_item(
-                    sim, goal, controllers[c].module, r0[sl], p0[sl], ev, j == 0, lambda: bar.update(1)
-                )
-        finally:
-            bar.close()
+        fly_all = _Flights(sim, goal, controllers, r0, p0, ev, rank, world_size, progress)
+        results = fly_all(modules, "eval")
+        sweep = {}
+        for k_p in ev.gain_sweep:  # the same runs again, every law matched to another stiffness
+            k_d = cfg.control.k_d * math.sqrt(k_p / cfg.control.k_p)
+            swept = matching.match(controllers, certificates, cfg, k_p, k_d)[0]
+            sweep[k_p] = (k_d, fly_all(swept, f"k_p {k_p:g}"))
         goal_position = goal.position.tolist()
-    gathered = gather_objects(results, world_size)
+    gathered = gather_objects((results, sweep), world_size)
     if rank != 0:
         return {}
-    merged = {k: v for part in gathered for k, v in part.items()}
-    summary = evaluation_summary(cfg, controllers, merged, levels, index, len(batches), goal_position, eye)
+    merged = {k: v for part, _ in gathered for k, v in part.items()}
+    n_batches = fly_all.n_batches
+    linearized = matching.entries(controllers, certificates, reference, scales, cfg) if certificates else None
+    summary = evaluation_summary(
+        cfg, controllers, merged, levels, index, n_batches, goal_position, eye, linearized
+    )
+    if ev.gain_sweep:
+        summary["gain_sweep"] = _sweep_summary(gathered, controllers, levels, index, n_batches)
     summary["world_size"] = world_size
     summary["seconds"] = round(time.perf_counter() - start, 3)
     _write(out, cfg, summary, {e.label: merged[(c, 0)]["example"] for c, e in enumerate(controllers)})
     return summary
+
+
+class _Flights:
+    """Fly every (controller, batch) work item of this rank: (c, j) -> ``run_item`` results."""
+
+    def __init__(self, sim, goal, controllers, r0, p0, ev, rank, world_size, progress):
+        self.sim, self.goal, self.controllers, self.r0, self.p0, self.ev = sim, goal, controllers, r0, p0, ev
+        size = sim.cfg.sim.batch_size
+        self.batches = [slice(s, min(s + size, len(r0))) for s in range(0, len(r0), size)]
+        items = [(c, j) for c in range(len(controllers)) for j in range(len(self.batches))]
+        self.mine = items[rank::world_size]
+        self.show = progress and rank == 0
+
+    @property
+    def n_batches(self) -> int:
+        return len(self.batches)
+
+    def __call__(self, modules: dict, desc: str) -> dict:
+        steps = max(1, round(self.ev.duration / self.sim.dt))
+        bar = tqdm(total=len(self.mine) * steps, unit="step", disable=not self.show, desc=desc)
+        results = {}
+        try:
+            for c, j in self.mine:
+                label = self.controllers[c].label
+                bar.set_postfix(controller=label, batch=j)
+                sl = self.batches[j]
+                results[(c, j)] = run_item(self.sim, self.goal, modules[label], self.r0[sl], self.p0[sl],
+                                           self.ev, j == 0, lambda: bar.update(1))  # fmt: skip
+        finally:
+            bar.close()
+        return results
+
+
+def _sweep_summary(gathered, controllers, levels, index, n_batches) -> dict:
+    """k_p -> {"k_d": ..., label -> success per kind and level, overall, and the basins}."""
+    out = {}
+    for k_p in gathered[0][1]:
+        k_d = gathered[0][1][k_p][0]
+        merged = {key: v for _, sweep in gathered for key, v in sweep[k_p][1].items()}
+        entry = {"k_d": k_d}
+        for c, e in enumerate(controllers):
+            s = controller_summary([merged[(c, j)] for j in range(n_batches)], levels, index)
+            entry[e.label] = {
+                "overall_success_rate": s["overall_success_rate"],
+                "basins": {kind: basin_extent(s["success_rate"][kind]) for kind in s["success_rate"]},
+                "success_rate": {
+                    kind: [lv["success_rate"] for lv in lvs] for kind, lvs in s["success_rate"].items()
+                },
+            }
+        out[f"{k_p:g}"] = entry
+    return out
 
 
 def _write(out: Path, cfg, summary: dict, examples: dict) -> None:
@@ -114,12 +183,20 @@ def _write(out: Path, cfg, summary: dict, examples: dict) -> None:
     writer = open_writer(out / "tb", cfg)
     title = f"{world}: from {ev.example_rot_deg:g} deg and {ev.example_trans_m:g} m"
     figures = {
-        "convergent_example": convergent_figure(examples, ev.success_rot_deg, ev.success_trans_m, title),
+        "convergent_example": convergent_figure(
+            examples,
+            max(ev.success_rot_deg, ev.success_fraction * ev.example_rot_deg),
+            max(ev.success_trans_m, ev.success_fraction * ev.example_trans_m),
+            title,
+        ),
         "region_of_attraction": roa_figure(
             {k: v["success_rate"] for k, v in summary["controllers"].items()},
             f"{world}: region of attraction",
         ),
     }
+    certified = {k: v["certificate"] for k, v in summary["controllers"].items() if "certificate" in v}
+    if certified:
+        figures["certificate"] = certificate_figure(certified, f"{world}: linearization at the goal")
     for name, fig in figures.items():
         image = figure_image(fig)  # drawn once, for the PNG and for TensorBoard
         Image.fromarray(image).save(out / "figures" / f"{name}.png")
@@ -135,11 +212,11 @@ def _write(out: Path, cfg, summary: dict, examples: dict) -> None:
             for i, value in enumerate(values):  # step = time index (t = step * dynamics.dt)
                 writer.add_scalar(f"example/{name}/{label}", float(value), i)
     for label, entry in summary["controllers"].items():
-        for kind, entries in entry["success_rate"].items():
-            for i, e in enumerate(entries):
+        for kind, levels in entry["success_rate"].items():
+            for i, e in enumerate(levels):
                 writer.add_scalar(f"roa/{kind}/{label}", e["success_rate"], i)
         writer.add_scalar(f"eval/overall_success_rate/{label}", entry["overall_success_rate"], 0)
-    table = markdown_table([summary])
+    table = markdown_table([summary]) + "\n\n" + level_table([summary])
     writer.add_text("results", table)  # TensorBoard renders Markdown tables in its text tab
     writer.add_text("summary", "```json\n" + json.dumps(_brief(summary), indent=2) + "\n```")
     writer.close()
