@@ -184,10 +184,10 @@ SMOKE_TENSORS = {  # name: (sum, norm) in float64
     "acc.M_sum": (-4.323219921975985e-08, 1.3904350174112785e-09),
     "acc.N_sum": (-0.0034988891416668872, 0.00017082123549831452),
 }
-SMOKE_EXAMPLE = {  # controller: convergent example's settled (rotation deg, translation m)
-    "hebbian": (4.996581077575684, 0.19995471835136414),
-    "pd": (2.9956538677215576, 0.19984711706638336),
-    "photometric": (4.781311511993408, 0.19904358685016632),
+SMOKE_EXAMPLE = {  # controller: convergent example's settled (rotation deg, translation m), gain-matched
+    "hebbian": (6.062994480133057, 0.2805672883987427),  # (before eval.gains = matched: 4.9966, 0.19995)
+    "pd": (4.78582763671875, 0.21092694997787476),  # (2.9957, 0.19985)
+    "photometric": (4.783447742462158, 0.1991737335920334),  # (4.7813, 0.19904)
     "none": (5.0, 0.19999998807907104),
 }
 

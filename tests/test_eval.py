@@ -369,9 +369,26 @@ def test_cli_writes_summary_figures_and_tensorboard(cli_run, checkpoints):
     assert {p.name for p in (out / "figures").iterdir()} == {
         "convergent_example.png",
         "region_of_attraction.png",
+        "certificate.png",
     }
+    # the strict evaluation's additions: paired tests between every pair, the certificate of every law,
+    # the gain-matching scales of every law that can be scaled (eval.gains = matched, the default)
+    assert summary["gains"] == "matched"
+    pair = summary["paired_tests"]["hebbian vs pd"]
+    assert set(pair) == {"all levels", "rotation 5.0", "rotation 60.0", "translation 0.3", "joint [10.0, 0.3]"}
+    assert all(0 <= g["p_value"] <= 1 and g["only_a"] + g["only_b"] <= 13 for g in pair.values())
+    for label in ("hebbian", "pd", "photometric", "none"):
+        cert = summary["controllers"][label]["certificate"]
+        assert len(cert["eigenvalues_real"]) == 12 and cert["stable"] == (cert["max_real_eigenvalue"] < 0)
+    for label in ("hebbian", "pd", "photometric"):
+        scales = summary["controllers"][label]["gain_matching"]
+        assert all(scales[k] > 0 for k in ("p_a", "d_a", "p_b", "d_b"))
+    assert "gain_matching" not in summary["controllers"]["none"]
+    cosines = summary["controllers"]["hebbian"]["block_cosines_to_pd"]
+    assert set(cosines) >= {"stiffness_rot", "damping_trans"} and all(-1 <= c <= 1 for c in cosines.values())
+    assert len(summary["controllers"]["pd"]["runs"]["success"]) == len(summary["runs"]["level_index"]) == 13
     assert "summary.json" in proc.stdout and "tensorboard --logdir" in proc.stderr
-    table = (out / "results.md").read_text().splitlines()
+    table = (out / "results.md").read_text().split("\n\n")[0].splitlines()
     assert [line.split(" | ")[1] for line in table[2:]] == ["hebbian", "pd", "photometric", "none"]
     none = summary["controllers"]["none"]
     assert none["overall_success_rate"] == 0.0  # every level lies outside the success region

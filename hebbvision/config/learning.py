@@ -111,6 +111,10 @@ class BootstrapConfig:
     """A = P M (Algorithm 1), A = P^-1 M (whitened, as Censi & Murray's bilinear bootstrapping), or A = M."""
     ridge: float = 1.0e-2
     """inverse-covariance: ridge added to P, relative to its mean variance."""
+    locality: int | None = None
+    """Keep each ommatidium's weights A[u, k, v], B[u, k, v] only for the ``locality`` ommatidia v whose
+    images correlate most with its own (|corr(y_u, y_v)| from the learned covariance P; the mask made
+    symmetric); None: dense tensors. Learned from the images alone: no geometry (see README)."""
     decay: float = 1.0
     """Per-batch forgetting factor of the running means (1: plain means)."""
     subrays: int | None = 1
@@ -136,6 +140,9 @@ class BootstrapConfig:
         require("collection_size", self.collection_size, self.collection_size >= 1, "an integer >= 1")
         require("decay", self.decay, 0 < self.decay <= 1, "a factor in (0, 1]")
         require("ridge", self.ridge, self.ridge > 0, "a ridge > 0")
+        require(
+            "locality", self.locality, self.locality is None or self.locality >= 1, "None or an integer >= 1"
+        )
         require(
             "calibration_samples", self.calibration_samples, self.calibration_samples >= 16, "at least 16"
         )

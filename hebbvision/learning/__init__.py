@@ -7,13 +7,14 @@ from ..simulator import Simulator
 from .backprop import ForwardModelRegression, GradientLearner, PolicyRegression
 from .bootstrap import Bootstrapper, Episodes, Plan, batch_generator
 from .calibration import Reservoir, calibration_factor
-from .forming import cross_with_directions, finish_tensors, prop9_correlations
+from .forming import cross_with_directions, finish_tensors, locality_mask, prop9_correlations
 from .hebbian import HebbianAccumulator
-from .heldout import HeldOut, known_geometry_cosines, mean_cosine
+from .heldout import MOTIONS, HeldOut, known_geometry_cosines, mean_cosine, velocity_cosines
 from .learner import Learner, Snapshot
 from .worlds import EpisodeWorlds
 
 __all__ = [
+    "MOTIONS",
     "Bootstrapper",
     "EpisodeWorlds",
     "Episodes",
@@ -31,9 +32,11 @@ __all__ = [
     "cross_with_directions",
     "finish_tensors",
     "known_geometry_cosines",
+    "locality_mask",
     "make_learner",
     "mean_cosine",
     "prop9_correlations",
+    "velocity_cosines",
 ]
 
 

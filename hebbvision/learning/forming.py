@@ -10,7 +10,24 @@ from ..control import DenseTensor
 from .calibration import calibration_factor
 from .hebbian import HebbianAccumulator
 
-__all__ = ["cross_with_directions", "finish_tensors", "prop9_correlations"]
+__all__ = ["cross_with_directions", "finish_tensors", "locality_mask", "prop9_correlations"]
+
+
+def locality_mask(p: torch.Tensor, neighbours: int) -> torch.Tensor:
+    """(n, n) image covariance -> (n, n) bool: for every ommatidium u the ``neighbours`` ommatidia whose
+    images correlate most with its own (|Pearson correlation|, u itself included), made symmetric.
+
+    An image-statistics notion of "nearby" that needs no directions: natural images are smooth, so the
+    most correlated ommatidia are the neighbouring ones (a permuted eye gets the permuted mask), and the
+    known-geometry tensors S and grad are non-zero only there. Masking the learned tensors to it removes
+    the estimation noise everywhere else (measured at paper scale: README, issue 14)."""
+    d = p.diagonal().clamp(min=1e-300).sqrt()
+    corr = (p / d[:, None] / d[None, :]).abs()
+    corr.fill_diagonal_(float("inf"))  # u itself first, whatever the rounding of its own correlation
+    top = corr.topk(min(neighbours, p.shape[0]), dim=1).indices
+    mask = torch.zeros(p.shape, dtype=torch.bool, device=p.device)
+    mask[torch.arange(p.shape[0], device=p.device)[:, None], top] = True
+    return mask | mask.T
 
 
 def finish_tensors(a_raw: torch.Tensor, b_raw: torch.Tensor, y_offset, reservoirs: dict) -> dict:

@@ -3,7 +3,9 @@
 A held-out state is a pose near the goal of the main world with a random body velocity; what the eye
 sees there is flown through the episode runner for one step of the first-order system on an *ideal eye*
 (no photoreceptor filter, no quantization, no noise), so ``y_dot`` is the image motion of that velocity
-alone. Learned laws are compared with the known-geometry PD law on these identical inputs.
+alone. Learned laws are compared with the known-geometry PD law on these identical inputs, and their
+velocity estimates with the true velocities on pure-rotation and pure-translation sets of the same poses
+(which isolate the torque and the force tensor).
 """
 
 from __future__ import annotations
@@ -18,25 +20,36 @@ from ..episodes import Start, constant, fly
 from ..geometry import DEG, random_poses_around
 from ..simulator import Simulator
 
-__all__ = ["HeldOut", "known_geometry_cosines", "mean_cosine"]
+__all__ = ["MOTIONS", "HeldOut", "known_geometry_cosines", "mean_cosine", "velocity_cosines"]
+
+
+MOTIONS = ("both", "rotation", "translation")
+"""Held-out sets: the same poses with both velocities, with the angular velocity only, the linear only."""
 
 
 @dataclass
 class HeldOut:
     """States near the goal of the main world, for comparing laws on identical inputs.
 
-    y (S, n), y_dot (S, n), g (n,), mu (S, n)
+    y (S, n), y_dot (S, n), g (n,), mu (S, n); omega, v (S, 3) the body velocities that made y_dot
     """
 
     y: torch.Tensor
     y_dot: torch.Tensor
     g: torch.Tensor
     mu: torch.Tensor
+    omega: torch.Tensor
+    v: torch.Tensor
 
     @staticmethod
     def sample(sim: Simulator, count: int, seed: int) -> HeldOut:
         """``count`` states within 10 deg and 0.2 m of ``sim``'s goal (call it while ``sim`` flies in the
         main world), body velocities of 0.5 rad/s and 0.1 m/s rms per axis; g is ``sim``'s goal image."""
+        return HeldOut.sample_sets(sim, count, seed, ("both",))["both"]
+
+    @staticmethod
+    def sample_sets(sim: Simulator, count: int, seed: int, motions=MOTIONS) -> dict[str, HeldOut]:
+        """The held-out sets of ``motions`` (see MOTIONS) on the same ``count`` poses, in one flight."""
         gen = torch.Generator().manual_seed(seed + 7919)
         goal = sim.goal()
         r, p = random_poses_around(
@@ -44,10 +57,20 @@ class HeldOut:
         )
         omega = 0.5 * torch.randn(count, 3, generator=gen)
         v = 0.1 * torch.randn(count, 3, generator=gen)
+        keep = {"both": (1.0, 1.0), "rotation": (1.0, 0.0), "translation": (0.0, 1.0)}
+        w = torch.cat([keep[m][0] * omega for m in motions])
+        u = torch.cat([keep[m][1] * v for m in motions])
+        k = len(motions)
+        start = Start(r.repeat(k, 1, 1), p.repeat(k, 1))
         with Simulator(ideal_eye_config(sim.cfg), world=sim.world, eye=sim.eye) as ideal:
-            flight = fly(ideal, Start(r, p), 1, constant(omega, v), keep=("y", "y_dot", "mu"), nearness=True)
-        y, y_dot, mu = (flight.records[k][0] for k in ("y", "y_dot", "mu"))
-        return HeldOut(y, y_dot, goal.y, mu)
+            flight = fly(ideal, start, 1, constant(w, u), keep=("y", "y_dot", "mu"), nearness=True)
+        y, y_dot, mu = (flight.records[key][0].split(count) for key in ("y", "y_dot", "mu"))
+        return {
+            m: HeldOut(
+                y[i], y_dot[i], goal.y, mu[i], w[i * count : (i + 1) * count], u[i * count : (i + 1) * count]
+            )
+            for i, m in enumerate(motions)
+        }
 
 
 def mean_cosine(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -67,3 +90,13 @@ def known_geometry_cosines(cfg: Config, eye, heldout: HeldOut, controller) -> tu
         a_l, b_l = controller(heldout.y, heldout.y_dot, heldout.g)
         a_g, b_g = pd(heldout.y, heldout.y_dot, heldout.g, heldout.mu)
     return mean_cosine(a_l, a_g), mean_cosine(b_l, b_g)
+
+
+def velocity_cosines(controller, rotation: HeldOut, translation: HeldOut) -> tuple[float, float]:
+    """The controller's bilinear velocity estimates (``velocity_estimates``: learned tensors calibrated
+    to rad/s and m/s; the known-geometry <(Sy) y_dot>, <(grad y) y_dot>) against the true velocities:
+    mean cosine of omega_hat to omega on pure-rotation states, of v_hat to v on pure-translation ones."""
+    with torch.no_grad():
+        w_hat, _ = controller.velocity_estimates(rotation.y, rotation.y_dot)
+        _, v_hat = controller.velocity_estimates(translation.y, translation.y_dot)
+    return mean_cosine(w_hat, rotation.omega.to(w_hat)), mean_cosine(v_hat, translation.v.to(v_hat))

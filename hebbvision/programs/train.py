@@ -21,7 +21,8 @@ from tqdm import tqdm
 
 from ..checkpoint import CheckpointError, library_versions, load_checkpoint, save_checkpoint
 from ..config import Config, config_yaml, parse_args, save_config, with_subrays
-from ..learning import HeldOut, Learner, Snapshot, known_geometry_cosines, make_learner
+from ..control import law_from_config
+from ..learning import HeldOut, Learner, Snapshot, known_geometry_cosines, make_learner, velocity_cosines
 from ..rundir import deferred_interrupts, distributed, open_writer, sum_over_ranks, write_json
 from ..simulator import Simulator
 from ..tb import receptive_field_images
@@ -94,14 +95,21 @@ def resume_from(path: Path, learner: Learner) -> float:
     return float(meta["seconds"])
 
 
-def _log(writer, learner: Learner, snap: Snapshot, heldout: HeldOut, step: int, previous, logs=None) -> dict:
-    """Held-out scalars (common cosines, calibration, tensor change, the learner's own) and, on rank 0,
-    TensorBoard scalars, receptive-field images and histograms; returns the scalars."""
-    t, eye = snap.tensors, learner.sim.eye
+def _log(writer, learner: Learner, snap: Snapshot, heldout: dict, step: int, previous, logs=None) -> dict:
+    """Held-out scalars (common cosines, velocity estimates, calibration, tensor change, the learner's own)
+    and, on rank 0, TensorBoard scalars, receptive-field images and histograms; returns the scalars."""
+    t, eye, cfg = snap.tensors, learner.sim.eye, learner.cfg
     scalars = dict(logs or {})
     scalars.update(learner.scalars(snap))
-    cos_tau, cos_f = known_geometry_cosines(learner.cfg, eye, heldout, learner.controller(snap))
+    controller = learner.controller(snap)
+    cos_tau, cos_f = known_geometry_cosines(cfg, eye, heldout["both"], controller)
     scalars.update({"eval/cosine_tau": cos_tau, "eval/cosine_f": cos_f})
+    # the force law alone: pure-translation states (no rotation in y_dot or g - y)
+    scalars["eval/cosine_f_translation"] = known_geometry_cosines(
+        cfg, eye, heldout["translation"], controller
+    )[1]
+    w, v = velocity_cosines(controller, heldout["rotation"], heldout["translation"])
+    scalars.update({"eval/omega_estimate_cosine": w, "eval/v_estimate_cosine": v})
     scalars.update({"train/calibration_a": t["c_a"], "train/calibration_b": t["c_b"]})
     if previous is not None:
         for key in ("A", "B"):
@@ -121,6 +129,21 @@ def _log(writer, learner: Learner, snap: Snapshot, heldout: HeldOut, step: int, 
     return scalars
 
 
+def _velocity_summary(scalars: dict, learner: Learner, heldout: dict) -> dict:
+    """The learned and the known-geometry velocity estimates' cosines to the truth, and the learned force
+    law's cosine to the known-geometry one with translation alone."""
+    cfg = learner.cfg
+    reference = law_from_config(cfg, learner.sim.eye, "pd" if cfg.dynamics.order == "second" else "flow")
+    w, v = velocity_cosines(reference, heldout["rotation"], heldout["translation"])
+    return {
+        "omega_cosine_pure_rotation": scalars["eval/omega_estimate_cosine"],
+        "v_cosine_pure_translation": scalars["eval/v_estimate_cosine"],
+        "cosine_f_pure_translation": scalars["eval/cosine_f_translation"],
+        "known_geometry_omega_cosine_pure_rotation": w,
+        "known_geometry_v_cosine_pure_translation": v,
+    }
+
+
 def train(
     cfg: Config, out: str | os.PathLike, resume: str | os.PathLike | None = None, progress: bool = True
 ) -> dict:
@@ -130,7 +153,7 @@ def train(
     rank, world_size = distributed()
     with Simulator(with_subrays(cfg, cfg.bootstrap.subrays)) as sim:
         learner = make_learner(cfg, sim, rank, world_size)
-        heldout = HeldOut.sample(sim, cfg.bootstrap.heldout_states, cfg.run.seed)  # main world, first
+        heldout = HeldOut.sample_sets(sim, cfg.bootstrap.heldout_states, cfg.run.seed)  # main world, first
         seconds_before = resume_from(Path(resume), learner) if resume else 0.0
         writer = open_writer(out / "tb", cfg, sim.eye, sim.goal().y) if rank == 0 else None
         return _train_loop(learner, heldout, out, writer, rank, world_size, seconds_before, progress)
@@ -195,6 +218,7 @@ def _train_loop(learner: Learner, heldout, out: Path, writer, rank, world_size, 
         "checkpoint": str(out / CHECKPOINT),
         "eye_identity": learner.sim.eye.identity(),
     }
+    summary["velocity_estimates"] = _velocity_summary(scalars, learner, heldout)
     write_json(out / "summary.json", summary)
     settings, metrics = learner.hparams()
     writer.add_hparams(settings, {f"hparam/{k}": summary[k] for k in metrics}, run_name="hparams")
