@@ -36,4 +36,5 @@ bootstrap:
   duration: 0.2
   force_worlds: collection
   subrays: 1
-  normalization: inverse-covariance
+  normalization: none
+  locality: 7

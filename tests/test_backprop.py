@@ -60,6 +60,8 @@ def test_forward_model_least_squares_is_the_normalized_hebbian_estimate():
         "--sim.batch_size", "512",
         "--bootstrap.calibration_samples", "512",
         "--backprop.recipe", "model",
+        "--bootstrap.normalization", "inverse-covariance",  # what the model's least squares equals
+        "--bootstrap.locality", "null",
     )  # fmt: skip
     sim = Simulator(cfg)
     boot = Bootstrapper(cfg, sim)

@@ -173,19 +173,21 @@ def run_train(args, **kw):
 # the pipeline (rendering, dynamics, learning, calibration, control) moves them; the tolerances allow
 # only float summation order. Change them only together with the behaviour change that moved them, and
 # say so in the commit.
-SMOKE_TRAIN = {"cosine_tau": 0.21088932909876898, "cosine_f": 0.14414589155389226,
+# (Moved by design: the locality mask with A = M (bootstrap.locality 7, normalization none) replaced the
+# dense P^-1 tensors, issue 14: cosine_tau 0.211 -> 0.449; the accumulated sums are unchanged.)
+SMOKE_TRAIN = {"cosine_tau": 0.4485325360382484, "cosine_f": 0.06171953814480223,
                "prop9_corr_M": 0.06452562104778159, "prop9_corr_N": 0.005525063926889157}  # fmt: skip
-SMOKE_CALIBRATION = {"c_a": 3379163.943377202, "c_b": 51.705421675690474}
+SMOKE_CALIBRATION = {"c_a": 721399994.408041, "c_b": 22711.030730090722}
 SMOKE_TENSORS = {  # name: (sum, norm) in float64
-    "A": (0.014045865425671829, 0.02408851693838027),
-    "B": (0.0023179180819728603, 0.09656318838727868),
+    "A": (-0.07684371661319175, 0.03554238636447105),
+    "B": (0.023816186555287167, 0.0999143367782905),
     "P": (5880.404121342122, 12.834613359334682),
     "y_offset": (477.1361965537071, 12.78977010922994),
     "acc.M_sum": (-4.323219921975985e-08, 1.3904350174112785e-09),
     "acc.N_sum": (-0.0034988891416668872, 0.00017082123549831452),
 }
 SMOKE_EXAMPLE = {  # controller: convergent example's settled (rotation deg, translation m), gain-matched
-    "hebbian": (6.062994480133057, 0.2805672883987427),  # (before eval.gains = matched: 4.9966, 0.19995)
+    "hebbian": (5.16462516784668, 0.19987843930721283),  # (dense P^-1 at native gains: 4.9966, 0.19995)
     "pd": (4.78582763671875, 0.21092694997787476),  # (2.9957, 0.19985)
     "photometric": (4.783447742462158, 0.1991737335920334),  # (4.7813, 0.19904)
     "none": (5.0, 0.19999998807907104),

@@ -375,7 +375,8 @@ def test_cli_writes_summary_figures_and_tensorboard(cli_run, checkpoints):
     # the gain-matching scales of every law that can be scaled (eval.gains = matched, the default)
     assert summary["gains"] == "matched"
     pair = summary["paired_tests"]["hebbian vs pd"]
-    assert set(pair) == {"all levels", "rotation 5.0", "rotation 60.0", "translation 0.3", "joint [10.0, 0.3]"}
+    groups = {"all levels", "rotation 5.0", "rotation 60.0", "translation 0.3", "joint [10.0, 0.3]"}
+    assert set(pair) == groups
     assert all(0 <= g["p_value"] <= 1 and g["only_a"] + g["only_b"] <= 13 for g in pair.values())
     for label in ("hebbian", "pd", "photometric", "none"):
         cert = summary["controllers"][label]["certificate"]

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from hebbvision.evaluation.table import basin_extent, markdown_table, merged_success_rates
+from hebbvision.evaluation.table import basin_extent, level_table, markdown_table, merged_success_rates
 from hebbvision.programs.cli import table_main as main
 
 
@@ -57,7 +57,7 @@ def test_table_rows_merge_and_refuse_other_initial_conditions():
     table = markdown_table([a, b, a])
     lines = table.splitlines()
     assert len(lines) == 2 + 2  # header, rule, pd once (repeated summary skipped), backprop
-    assert "| forest | pd | 0.50 (4/8) | 10° | – | 5 + 0.25 | 0.46° | 10.9 cm | 3.7 s |" in lines
+    assert "| forest | pd | 0.50 (4/8) | 10° | – | 5 + 0.25 | 0.46° | 10.9 cm | – | – |" in lines
     merged = merged_success_rates([a, b, a])
     assert list(merged) == ["forest"] and list(merged["forest"]) == ["pd", "backprop"]
     with pytest.raises(ValueError, match=r"run\.seed"):
@@ -74,3 +74,25 @@ def test_cli_names_a_file_that_is_not_a_summary(tmp_path, capsys):
     assert (tmp_path / "figs" / "forest_region_of_attraction.png").stat().st_size > 0
     assert main([str(good), str(bad)]) == 2
     assert "notes.txt: not a readable summary.json" in capsys.readouterr().err
+
+
+def test_paired_p_values_span_merged_summaries_and_levels():
+    """Two summaries of the same runs (the main job's and a later one): McNemar's exact p of each
+    controller against pd uses the per-run successes each summary stores, per level and overall."""
+    from scipy.stats import binomtest
+
+    a = _summary()
+    a["runs"] = {"level_index": [-1] + [i for i in range(7) for _ in range(2)]}  # example + 7 levels x 2
+    a["controllers"]["pd"]["runs"] = {"success": "1" + "11111111000000"}
+    a["controllers"]["pd"]["certificate"] = {"max_real_eigenvalue": -0.5, "stable": True}
+    b = copy.deepcopy(a)
+    b["controllers"] = {"hebbian": copy.deepcopy(a["controllers"]["pd"])}
+    b["controllers"]["hebbian"]["runs"] = {"success": "0" + "00000000111111"}
+    b["controllers"]["hebbian"]["certificate"] = {"max_real_eigenvalue": 0.2, "stable": False}
+    rows = markdown_table([a, b]).splitlines()
+    p_all = binomtest(6, 14, 0.5).pvalue  # 8 runs only pd, 6 only hebbian (the example is not counted)
+    assert rows[3].split(" | ")[1] == "hebbian" and f"| {p_all:.3f} | UNSTABLE (0.2) |" in rows[3]
+    assert "| – | stable (-0.5) |" in rows[2]
+    levels = level_table([a, b]).splitlines()
+    assert levels[0].endswith("| p: hebbian vs pd |") and len(levels) == 2 + 7
+    assert levels[2].endswith(f"| {binomtest(0, 2, 0.5).pvalue:.3f} |")  # rotation 5: both runs only pd

@@ -107,14 +107,15 @@ class BootstrapConfig:
     """Paper's shortcut (Remark 2): correlate the sensed velocities omega, v instead of tau, f."""
     remark3: bool = False
     """Paper's shortcut (Remark 3): N = s x M from the known directions (so not uncalibrated)."""
-    normalization: Literal["covariance", "inverse-covariance", "none"] = "inverse-covariance"
-    """A = P M (Algorithm 1), A = P^-1 M (whitened, as Censi & Murray's bilinear bootstrapping), or A = M."""
+    normalization: Literal["covariance", "inverse-covariance", "none"] = "none"
+    """A = P M (Algorithm 1), A = P^-1 M (whitened, as Censi & Murray's bilinear bootstrapping), or A = M
+    (the default with ``locality``: the mask does what the whitening did, without its noise; README)."""
     ridge: float = 1.0e-2
     """inverse-covariance: ridge added to P, relative to its mean variance."""
-    locality: int | None = None
+    locality: int | None = 7
     """Keep each ommatidium's weights A[u, k, v], B[u, k, v] only for the ``locality`` ommatidia v whose
-    images correlate most with its own (|corr(y_u, y_v)| from the learned covariance P; the mask made
-    symmetric); None: dense tensors. Learned from the images alone: no geometry (see README)."""
+    images correlate most with its own (|corr(y_u, y_v)| from the learned covariance P, u included; the
+    mask made symmetric); None: dense tensors. Learned from the images alone: no geometry (README)."""
     decay: float = 1.0
     """Per-batch forgetting factor of the running means (1: plain means)."""
     subrays: int | None = 1

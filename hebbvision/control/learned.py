@@ -8,9 +8,13 @@ import torch
 from ..config import Config
 from ..dynamics import BodyParams
 from .controller import Gains, TensorController
-from .tensors import DenseTensor, compute_dtype
+from .tensors import ControlTensor, DenseTensor, compute_dtype, sparse_from_dense
 
-__all__ = ["learned_controller"]
+__all__ = ["SPARSE_BELOW", "learned_controller"]
+
+SPARSE_BELOW = 0.05
+"""A frozen learned tensor with fewer non-zeros than this fraction (``bootstrap.locality`` masks it to
+~0.5 %) is contracted sparsely: exact float32 and ~10x faster than the dense bfloat16 product."""
 
 
 def learned_controller(
@@ -35,11 +39,10 @@ def learned_controller(
     second = d.order == "second"
     gains = Gains(c.k_p, c.k_d if second else 0.0, inertia_norm if second else 1.0, d.mass if second else 1.0)
     compute = compute_dtype(c.precision, cfg.run.device if device is None else device)
-    return TensorController(
-        DenseTensor(a_tensor.float(), trainable, compute_dtype=compute),
-        DenseTensor(b_tensor.float(), trainable, compute_dtype=compute),
-        gains,
-        d.order,
-        name=name,
-        y_offset=y_offset,
-    )
+
+    def tensor(t: torch.Tensor) -> ControlTensor:
+        if not trainable and float((t != 0).float().mean()) < SPARSE_BELOW:
+            return sparse_from_dense(t)
+        return DenseTensor(t.float(), trainable, compute_dtype=compute)
+
+    return TensorController(tensor(a_tensor), tensor(b_tensor), gains, d.order, name=name, y_offset=y_offset)

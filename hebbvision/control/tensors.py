@@ -16,7 +16,7 @@ from torch import nn
 
 from ..eye_operators import flatten_operator
 
-__all__ = ["ControlTensor", "DenseTensor", "GeometricTensor", "compute_dtype"]
+__all__ = ["ControlTensor", "DenseTensor", "GeometricTensor", "compute_dtype", "sparse_from_dense"]
 
 
 def compute_dtype(precision: str, device: str | torch.device = "cpu") -> torch.dtype:
@@ -151,3 +151,14 @@ class GeometricTensor(ControlTensor):
         op = torch.sparse_coo_tensor(self.indices, self.values, shape, check_invariants=False).to_dense()
         op = op.reshape(3, self.n, self.n)  # [k, v, u]
         return (op * self.weights[None, :, None]).permute(2, 0, 1).contiguous()
+
+
+def sparse_from_dense(tensor: torch.Tensor) -> GeometricTensor:
+    """A (n, 3, n) tensor T[u, k, v] with few non-zeros (a locality-masked learned tensor) as the sparse
+    contraction of ``GeometricTensor``: O^k_{vu} = T[u, k, v] with unit weights, so that
+    sum_{u,v} T^{uk}_v e^v y_u = sum_v e_v (O y)^k_v, O(nnz) instead of O(n^2) (float32, exact)."""
+    n = tensor.shape[0]
+    idx = tensor.nonzero(as_tuple=True)  # (u, k, v)
+    indices = torch.stack([idx[1], idx[2], idx[0]])  # [k, v, u]
+    op = torch.sparse_coo_tensor(indices, tensor[idx].float(), (3, n, n), check_invariants=True).coalesce()
+    return GeometricTensor(op, torch.ones(n))

@@ -22,7 +22,7 @@ def locality_mask(p: torch.Tensor, neighbours: int) -> torch.Tensor:
     known-geometry tensors S and grad are non-zero only there. Masking the learned tensors to it removes
     the estimation noise everywhere else (measured at paper scale: README, issue 14)."""
     d = p.diagonal().clamp(min=1e-300).sqrt()
-    corr = (p / d[:, None] / d[None, :]).abs()
+    corr = (p / d[:, None] / d[None, :]).abs().nan_to_num(0.0, 0.0, 0.0)  # a dead ommatidium: no variance
     corr.fill_diagonal_(float("inf"))  # u itself first, whatever the rounding of its own correlation
     top = corr.topk(min(neighbours, p.shape[0]), dim=1).indices
     mask = torch.zeros(p.shape, dtype=torch.bool, device=p.device)
