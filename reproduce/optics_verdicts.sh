@@ -8,9 +8,9 @@ set -euo pipefail
 checkpoint=${1:?the main job checkpoint, e.g. runs/forest/checkpoint.safetensors}
 out=${2:-runs/optics}
 cd "$(dirname "$0")/.."
-python=${PYTHON:-.venv/bin/python}   # the interpreter with hebbvision installed (README setup)
+bin=${BIN:-.venv/bin}   # where the README setup installed the programs
 for k in 1 2 4 7; do
-  "$python" eval.py --checkpoint "$checkpoint" --config configs/forest.yaml \
+  "$bin/hebbvision-eval" --checkpoint "$checkpoint" --config configs/forest.yaml \
     --eval.controllers "[checkpoint, pd]" --eval.subrays "$k" --eval.duration 30 --eval.trials 20 \
     --eval.rot_levels_deg "[10, 20]" --eval.trans_levels_m "[0.5, 1.0]" --eval.joint_levels "[[10, 0.5]]" \
     --progress false --out "$out/K$k"

@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# The README's paper-grade results (issues 13 and 14): in the forest and the house, the Hebbian checkpoint,
+# the Remark 3 arm (N = s x M: uses the eye's directions), the old dense P^-1 tensors, the backprop policy
+# checkpoint, and the known-geometry PD and photometric laws and no control, all gain-matched, on the same
+# initial conditions (configs/eval-paper.yaml: 12 levels x 50 runs of 30 s, K = 4), then the tables.
+#   reproduce/paper_eval.sh [RUNS_DIR]        (expects the checkpoints that reproduce/paper_train.sh writes)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bin=${BIN:-.venv/bin}   # where the README setup installed the programs
+runs=${1:-runs}
+for world in forest house; do
+  "$bin/hebbvision-eval" --config "configs/$world.yaml" --config configs/eval-paper.yaml \
+    --checkpoint "$runs/$world/checkpoint.safetensors" \
+    --checkpoint "$runs/$world-remark3/checkpoint.safetensors" \
+    --checkpoint "$runs/$world-dense/checkpoint.safetensors" \
+    --checkpoint "$runs/backprop-$world/checkpoint.safetensors" \
+    --progress false --out "$runs/$world-paper-eval"
+done
+"$bin/hebbvision-table" "$runs/forest-paper-eval/summary.json" "$runs/house-paper-eval/summary.json" \
+  --figures docs/figures
