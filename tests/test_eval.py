@@ -287,8 +287,9 @@ def test_wrong_eye_checkpoint_is_refused_and_nothing_is_lost(checkpoints, tmp_pa
     out = tmp_path / "kept"
     out.mkdir()
     (out / "summary.json").write_text("{}")
+    (out / "run.json").write_text('{"program": "hebbvision-eval"}')  # an earlier evaluation, to overwrite
     argv = ["--config", str(SMOKE), "--checkpoint", str(checkpoints["permuted"]), "--out", str(out)]
-    assert eval_main(argv) == 2
+    assert eval_main([*argv, "--overwrite"]) == 2  # the eye is wrong: refused before the run starts
     assert (out / "summary.json").read_text() == "{}" and not (out / "config.yaml").exists()
     with pytest.raises(CheckpointError, match="identity"):
         load_controller(checkpoints["permuted"], eye=eye_from_config(smoke().eye))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -111,22 +112,24 @@ def config_to_dict(cfg: Config) -> dict:
     return dataclasses.asdict(cfg)
 
 
-def parse_args(
-    argv: list[str] | None, prog: str, description: str, extra=None
-) -> tuple[Config, dict]:
+def parse_args(argv: list[str] | None, prog: str, description: str, extra=None) -> tuple[Config, dict]:
     """Parse a program's command line: returns the Config and the program's own options.
 
     ``extra``: the program's options dataclass (``--out``, ...; one docstring per field, shown by
     ``--help``), added at the top level beside the config sections, or a function that adds options to
-    the parser. Value errors exit with status 2 and a message naming the key, as jsonargparse does for
-    unknown keys and wrong types.
+    the parser, or a tuple of those. A boolean option given alone (``--overwrite``) means true. Value
+    errors exit with status 2 and a message naming the key, as jsonargparse does for unknown keys and
+    wrong types.
     """
     parser = build_parser(prog, description)
-    if isinstance(extra, type):
-        parser.add_class_arguments(extra, None, instantiate=False)
-    elif extra is not None:
-        extra(parser)
-    ns = parser.parse_args(argv)
+    extras = extra if isinstance(extra, tuple) else (extra,)
+    for item in extras:
+        if isinstance(item, type):
+            parser.add_class_arguments(item, None, instantiate=False)
+        elif item is not None:
+            item(parser)
+    flags = _boolean_options([c for c in extras if isinstance(c, type)])
+    ns = parser.parse_args(_normalized(list(sys.argv[1:] if argv is None else argv), flags))
     values = ns.as_dict()
     names = sections()
     try:
@@ -135,6 +138,26 @@ def parse_args(
         parser.error(str(err))
     options = {k: v for k, v in values.items() if k not in names and k != "config"}
     return cfg, options
+
+
+def _boolean_options(extras: list[type]) -> set[str]:
+    """``--key`` of every boolean field of the config sections and of the programs' option classes."""
+    flags = set()
+    for prefix, cls in [*sections().items(), *((None, c) for c in extras)]:
+        for f in dataclasses.fields(cls):
+            if f.type in (bool, "bool"):
+                flags.add(f"--{prefix}.{f.name}" if prefix else f"--{f.name}")
+    return flags
+
+
+def _normalized(argv: list[str], flags: set[str]) -> list[str]:
+    """``argv`` with a lone boolean option (``--overwrite`` followed by another option or nothing) as
+    ``--overwrite=true``."""
+    out = []
+    for i, arg in enumerate(argv):
+        lone = i + 1 == len(argv) or argv[i + 1].startswith("--")
+        out.append(f"{arg}=true" if arg in flags and lone else arg)
+    return out
 
 
 def load_config(path: str | os.PathLike | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:

@@ -15,12 +15,13 @@ from collections.abc import Callable
 from ..checkpoint import CheckpointError
 from ..config import ConfigError
 from ..evaluation import EvalSetupError
+from ..rundir import RunDirError
 from ..scenes import WorldLoadError
 from . import compare, contrast, evaluate, table, train, view
 
 __all__ = ["compare_main", "contrast_main", "eval_main", "table_main", "train_main", "view_main"]
 
-USER_ERRORS = (ConfigError, CheckpointError, EvalSetupError, WorldLoadError, table.TableError)
+USER_ERRORS = (ConfigError, CheckpointError, EvalSetupError, RunDirError, WorldLoadError, table.TableError)
 """Errors that mean bad input: reported in one line, exit status 2."""
 
 

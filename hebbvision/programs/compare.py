@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -33,28 +34,34 @@ import matplotlib
 import torch
 from tqdm import tqdm
 
-from ..config import Config, ConfigError, config_to_dict, parse_args, save_config, with_subrays
+from ..config import Config, ConfigError, config_to_dict, parse_args, with_subrays
 from ..control import law_from_config, make_law
 from ..evaluation import closed_loop, final_errors, success
 from ..geometry import DEG, random_poses_around
 from ..learning import Bootstrapper, ForwardModelRegression, HeldOut, PolicyRegression, known_geometry_cosines
-from ..rundir import open_writer, peak_rss_mb, write_json
+from ..rundir import RunDir, claimed, open_writer, peak_rss_mb, write_json
 from ..simulator import Simulator
 
 matplotlib.use("Agg")  # headless: the figure goes to a file and TensorBoard
 import matplotlib.pyplot as plt
 
-__all__ = ["METHODS", "CompareOptions", "compare", "main"]
+__all__ = ["METHODS", "OUTPUTS", "CompareOptions", "compare", "main"]
 
 METHODS = ("hebbian", "backprop-model", "backprop-policy")
+PROG = "hebbvision-compare"
+OUTPUTS = ("compare.json", "learning_curve.png", "config.yaml", "run.json", "tb")
+"""What a comparison writes in its directory."""
 
 
 @dataclass
 class CompareOptions:
     """Options of hebbvision-compare besides the config."""
 
-    out: str = "runs/compare"
-    """Output directory (created): compare.json, learning_curve.png, config.yaml, tb/."""
+    out: str | None = None
+    """Output directory: compare.json, learning_curve.png, config.yaml, run.json, tb/. Default: a fresh
+    runs/compare-N; a directory that holds another run is refused unless --overwrite."""
+    overwrite: bool = False
+    """Replace the earlier comparison in --out."""
     budgets: list[int] = field(default_factory=lambda: [512, 1024, 2048])
     """Episode budgets (snapshots of one run per method)."""
     methods: list[str] = field(default_factory=lambda: list(METHODS))
@@ -163,9 +170,9 @@ def _policy_flights(cfg, sim, budgets, score, record, bar) -> None:
             )
 
 
-def compare(cfg: Config, opts: dict) -> dict:
-    """Run the comparison of module docstring; returns (and writes) the results."""
-    out = Path(opts["out"])
+def compare(cfg: Config, opts: dict, out: str | os.PathLike | RunDir | None = None) -> dict:
+    """Run the comparison of module docstring; returns (and writes) the results. ``out``: the run
+    directory (default: ``opts["out"]``, see ``hebbvision.rundir.RunDir``)."""
     unknown = set(opts["methods"]) - set(METHODS)
     if unknown:
         raise ConfigError(f"--methods {sorted(unknown)} is not allowed: any of {list(METHODS)}")
@@ -178,9 +185,25 @@ def compare(cfg: Config, opts: dict) -> dict:
         cfg,
         bootstrap=dataclasses.replace(cfg.bootstrap, episodes=-(-top // 2), force_episodes=top // 2),
     )
-    save_config(cfg, out / "config.yaml")
+    target = opts.get("out") if out is None else out
+    with claimed(target, PROG, OUTPUTS, overwrite=opts.get("overwrite", False)) as run:
+        return _compare(cfg, opts, budgets, top, run)
+
+
+def _compare(cfg: Config, opts: dict, budgets: list[int], top: int, run: RunDir) -> dict:
+    with Simulator(with_subrays(cfg, cfg.bootstrap.subrays)) as sim:
+        score = _Scorer(cfg, sim, opts)
+        try:
+            run.start(cfg)
+            return _curves(cfg, opts, budgets, top, run.path, sim, score)
+        finally:
+            score.close()
+
+
+def _curves(cfg: Config, opts: dict, budgets: list[int], top: int, out: Path, sim, score) -> dict:
     writer = open_writer(out / "tb", cfg)
-    results = {"budgets": budgets, "options": {k: v for k, v in opts.items() if k != "out"}, "methods": {}}
+    options = {k: v for k, v in opts.items() if k not in ("out", "overwrite")}
+    results = {"budgets": budgets, "options": options, "methods": {}}
 
     def record(name, budget, episodes, seconds, scores, extra):
         row = {"budget": budget, "episodes": episodes, "seconds": round(seconds, 2), **scores, **extra}
@@ -190,8 +213,6 @@ def compare(cfg: Config, opts: dict) -> dict:
         writer.add_scalar(f"compare/{name}/seconds", seconds, episodes)
         print(json.dumps({"method": name, **row}), file=sys.stderr, flush=True)
 
-    sim = Simulator(with_subrays(cfg, cfg.bootstrap.subrays))
-    score = _Scorer(cfg, sim, opts)
     results["references"] = {
         "known-geometry pd": score(law_from_config(cfg, score.sim.eye, "pd"), cosines=False),
         "none": score(make_law("none", score.sim.eye), cosines=False),
@@ -215,8 +236,6 @@ def compare(cfg: Config, opts: dict) -> dict:
     figure = plot_learning_curve(results, out / "learning_curve.png")
     writer.add_figure("compare/learning_curve", figure)
     writer.close()
-    score.close()
-    sim.close()
     return results
 
 

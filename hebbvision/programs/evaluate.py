@@ -23,33 +23,38 @@ from PIL import Image
 from tqdm import tqdm
 
 from ..checkpoint import load_checkpoint
-from ..config import Config, parse_args, save_config, with_subrays
+from ..config import Config, parse_args, with_subrays
 from ..evaluation import build_controllers, check_goal, evaluation_summary, plan_runs, run_item
 from ..evaluation.figures import convergent_figure, roa_figure
 from ..evaluation.table import markdown_table
 from ..eye import eye_from_config
-from ..rundir import atomic_write_text, distributed, gather_objects, open_writer, write_json
+from ..rundir import RunDir, atomic_write_text, claimed, distributed, gather_objects, open_writer, write_json
 from ..scenes import world_from_config
 from ..simulator import Simulator
 from ..tb import figure_image
 
-__all__ = ["EvalOptions", "evaluate", "main"]
+__all__ = ["OUTPUTS", "EvalOptions", "evaluate", "main"]
 
 PROG = "hebbvision-eval"
+OUTPUTS = ("summary.json", "results.md", "config.yaml", "run.json", "figures", "tb")
+"""What an evaluation writes in its directory."""
 
 
 @dataclass
 class EvalOptions:
     """Options of hebbvision-eval besides the config."""
 
-    out: str = "runs/latest"
-    """Output directory (created): summary.json, results.md, config.yaml, figures/, tb/."""
+    out: str | None = None
+    """Output directory: summary.json, results.md, config.yaml, run.json, figures/, tb/. Default: a fresh
+    runs/eval-N. A directory that holds another run is refused unless --overwrite (never a training
+    run's directory: evaluate into e.g. runs/forest/eval)."""
+    overwrite: bool = False
+    """Replace the earlier evaluation in --out (its files are removed once this one has started)."""
     progress: bool = True
     """Show a progress bar."""
 
 
-def _add_options(parser) -> None:
-    parser.add_class_arguments(EvalOptions, None, instantiate=False)
+def _add_checkpoint_option(parser) -> None:
     parser.add_argument(
         "--checkpoint",
         action="append",
@@ -60,24 +65,36 @@ def _add_options(parser) -> None:
     )
 
 
-def evaluate(cfg: Config, out: str | os.PathLike, checkpoints=(), progress: bool = True) -> dict:
+def evaluate(
+    cfg: Config,
+    out: str | os.PathLike | RunDir | None,
+    checkpoints=(),
+    progress: bool = True,
+    overwrite: bool = False,
+) -> dict:
     """Evaluate ``cfg.eval.controllers`` (with the ``checkpoints`` for ``checkpoint``) in ``cfg``'s world;
     writes DIR/summary.json, DIR/figures, DIR/tb on rank 0 and returns the summary ({} on other ranks).
 
-    Raises EvalSetupError / CheckpointError before any simulation if the setup is wrong.
+    ``out``: the run directory (``hebbvision.rundir.RunDir``; None: a fresh runs/eval-N); ``overwrite``
+    replaces an earlier evaluation there. Raises RunDirError / EvalSetupError / CheckpointError before any
+    simulation if the setup is wrong.
     """
+    with claimed(out, PROG, OUTPUTS, overwrite=overwrite) as run:
+        return _evaluate(cfg, run, checkpoints, progress)
+
+
+def _evaluate(cfg: Config, run: RunDir, checkpoints, progress: bool) -> dict:
     start = time.perf_counter()
     rank, world_size = distributed()
     eye = eye_from_config(cfg.eye)
     controllers = build_controllers(cfg, eye, list(checkpoints))  # fails fast: names, orders, eyes
-    ev, out = cfg.eval, Path(out)
+    ev, out = cfg.eval, run.path
     world = world_from_config(cfg.world, cfg.eval.goal_position)
     with Simulator(with_subrays(cfg, ev.subrays), world=world, eye=eye) as sim:
         goal = sim.goal()
         check_goal(sim, goal)
         levels, r0, p0, index = plan_runs(sim, goal, cfg)
-        if rank == 0:
-            save_config(cfg, out / "config.yaml")  # only now: a setup error leaves an existing DIR untouched
+        run.start(cfg)  # only now: a setup error leaves an existing DIR untouched (rank 0 writes)
         size = cfg.sim.batch_size
         batches = [slice(s, min(s + size, len(index))) for s in range(0, len(index), size)]
         items = [(c, j) for c in range(len(controllers)) for j in range(len(batches))]
@@ -179,9 +196,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     with tempfile.TemporaryDirectory() as tmpdir:
         argv = _checkpoint_base(argv, tmpdir)
-        cfg, options = parse_args(argv, PROG, main.__doc__, extra=_add_options)
-    out = Path(options["out"])
-    summary = evaluate(cfg, out, options["checkpoint"] or (), progress=options["progress"])
+        cfg, options = parse_args(argv, PROG, main.__doc__, extra=(EvalOptions, _add_checkpoint_option))
+    with RunDir.claim(options["out"], PROG, OUTPUTS, overwrite=options["overwrite"]) as run:
+        summary = evaluate(cfg, run, options["checkpoint"] or (), progress=options["progress"])
+    out = run.path
     if summary:
         keys = ("overall_success_rate", "median_final_rot_err_deg", "median_final_trans_err_m",
                 "median_settling_time_s")  # fmt: skip

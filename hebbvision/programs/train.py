@@ -20,25 +20,41 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ..checkpoint import CheckpointError, library_versions, load_checkpoint, save_checkpoint
-from ..config import Config, config_yaml, parse_args, save_config, with_subrays
+from ..config import Config, config_yaml, parse_args, with_subrays
 from ..learning import HeldOut, Learner, Snapshot, known_geometry_cosines, make_learner
-from ..rundir import deferred_interrupts, distributed, open_writer, sum_over_ranks, write_json
+from ..rundir import (
+    RunDir,
+    claimed,
+    deferred_interrupts,
+    distributed,
+    open_writer,
+    sum_over_ranks,
+    write_json,
+)
 from ..simulator import Simulator
 from ..tb import receptive_field_images
 
-__all__ = ["CHECKPOINT", "TrainOptions", "main", "resume_from", "save_learner_checkpoint", "train"]
+__all__ = ["CHECKPOINT", "OUTPUTS", "PROG", "TrainOptions", "main", "resume_from", "save_learner_checkpoint",
+           "train"]  # fmt: skip
 
+PROG = "hebbvision-train"
 CHECKPOINT = "checkpoint.safetensors"
+OUTPUTS = (CHECKPOINT, "summary.json", "config.yaml", "run.json", "tb")
+"""What a training run writes in its directory."""
 
 
 @dataclass
 class TrainOptions:
     """Options of hebbvision-train besides the config."""
 
-    out: str = "runs/latest"
-    """Run directory (created): checkpoint.safetensors, summary.json, config.yaml, tb/."""
+    out: str | None = None
+    """Run directory: checkpoint.safetensors, summary.json, config.yaml, run.json, tb/. Default: a fresh
+    runs/train-N (with --resume: the checkpoint's own directory, where the run continues). A directory
+    that holds another run is refused unless --overwrite."""
     resume: str | None = None
     """Continue from this checkpoint.safetensors (its running sums continue exactly)."""
+    overwrite: bool = False
+    """Replace the earlier training run in --out (its files are removed once this run has started)."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -122,18 +138,35 @@ def _log(writer, learner: Learner, snap: Snapshot, heldout: HeldOut, step: int, 
 
 
 def train(
-    cfg: Config, out: str | os.PathLike, resume: str | os.PathLike | None = None, progress: bool = True
+    cfg: Config,
+    out: str | os.PathLike | RunDir | None = None,
+    resume: str | os.PathLike | None = None,
+    progress: bool = True,
+    overwrite: bool = False,
 ) -> dict:
     """Learn A and B with ``bootstrap.method``; writes DIR/checkpoint.safetensors, DIR/summary.json,
-    DIR/tb (rank 0) and returns the summary ({} on other ranks)."""
-    out = Path(out)
-    rank, world_size = distributed()
-    with Simulator(with_subrays(cfg, cfg.bootstrap.subrays)) as sim:
-        learner = make_learner(cfg, sim, rank, world_size)
-        heldout = HeldOut.sample(sim, cfg.bootstrap.heldout_states, cfg.run.seed)  # main world, first
-        seconds_before = resume_from(Path(resume), learner) if resume else 0.0
-        writer = open_writer(out / "tb", cfg, sim.eye, sim.goal().y) if rank == 0 else None
-        return _train_loop(learner, heldout, out, writer, rank, world_size, seconds_before, progress)
+    DIR/config.yaml, DIR/tb (rank 0) and returns the summary ({} on other ranks).
+
+    ``out``: the run directory (see ``hebbvision.rundir.RunDir``; None: a fresh runs/train-N, or with
+    ``resume`` the checkpoint's directory, where the run continues); ``overwrite`` replaces an earlier
+    training run there. RunDirError / CheckpointError before any work if either cannot be used.
+    """
+    if out is None and resume is not None:
+        out = Path(resume).parent
+    continuing = resume is not None and _same_directory(Path(resume).parent, out)
+    with claimed(out, PROG, OUTPUTS, overwrite=overwrite, continuing=continuing) as run:
+        rank, world_size = distributed()
+        with Simulator(with_subrays(cfg, cfg.bootstrap.subrays)) as sim:
+            learner = make_learner(cfg, sim, rank, world_size)
+            heldout = HeldOut.sample(sim, cfg.bootstrap.heldout_states, cfg.run.seed)  # main world, first
+            seconds_before = resume_from(Path(resume), learner) if resume else 0.0
+            run.start(cfg)  # only now: a run that fails to set up leaves the directory as it was
+            writer = open_writer(run / "tb", cfg, sim.eye, sim.goal().y) if rank == 0 else None
+            return _train_loop(learner, heldout, run.path, writer, rank, world_size, seconds_before, progress)
+
+
+def _same_directory(a: Path, b: str | os.PathLike | None) -> bool:
+    return b is not None and a.resolve() == Path(b).resolve()
 
 
 def _train_loop(learner: Learner, heldout, out: Path, writer, rank, world_size, seconds_before, progress):
@@ -204,11 +237,11 @@ def _train_loop(learner: Learner, heldout, out: Path, writer, rank, world_size, 
 
 def main(argv: list[str] | None = None) -> int:
     """Bootstrap the control tensors (Algorithm 1) in a simulated world; see README."""
-    cfg, options = parse_args(argv, "hebbvision-train", main.__doc__, extra=TrainOptions)
-    out = Path(options["out"])
-    save_config(cfg, out / "config.yaml")
-    summary = train(cfg, out, resume=options["resume"], progress=options["progress"])
+    cfg, options = parse_args(argv, PROG, main.__doc__, extra=TrainOptions)
+    summary = train(
+        cfg, options["out"], options["resume"], progress=options["progress"], overwrite=options["overwrite"]
+    )
     if summary:
         print(json.dumps(summary, indent=2))
-        print(f"tensorboard --logdir {out / 'tb'}", file=sys.stderr)
+        print(f"tensorboard --logdir {Path(summary['checkpoint']).parent / 'tb'}", file=sys.stderr)
     return 130 if summary.get("interrupted") else 0

@@ -4,24 +4,33 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import torch
 
-from ..config import parse_args, save_config
+from ..config import parse_args
 from ..geometry import so3_exp
 from ..plotting import save_eye_image
+from ..rundir import RunDir
 from ..simulator import Simulator
 
-__all__ = ["ViewOptions", "main"]
+__all__ = ["OUTPUTS", "PROG", "ViewOptions", "main"]
+
+PROG = "hebbvision-view"
+PICTURES = tuple(f"{kind}_{projection}.png" for kind in ("luminance", "nearness")
+                 for projection in ("cylindrical", "mollweide"))  # fmt: skip
+OUTPUTS = (*PICTURES, "config.yaml", "run.json")
+"""What a view writes in its directory."""
 
 
 @dataclass
 class ViewOptions:
     """Options of hebbvision-view besides the config."""
 
-    out: str = "runs/latest"
-    """Output directory (created): luminance and nearness PNGs, config.yaml."""
+    out: str | None = None
+    """Output directory: luminance and nearness PNGs, config.yaml, run.json. Default: a fresh runs/view-N;
+    a directory that holds another run is refused unless --overwrite."""
+    overwrite: bool = False
+    """Replace the earlier view in --out."""
     position: list[float] | None = None
     """World position [x, y, z] in m (default: the world's goal)."""
     rpy_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
@@ -30,14 +39,15 @@ class ViewOptions:
 
 def main(argv: list[str] | None = None) -> int:
     """Picture what the eye sees: luminance and nearness on cylindrical and Mollweide maps (PNG)."""
-    cfg, options = parse_args(argv, "hebbvision-view", main.__doc__, extra=ViewOptions)
-    out = Path(options["out"])
-    save_config(cfg, out / "config.yaml")
+    cfg, options = parse_args(argv, PROG, main.__doc__, extra=ViewOptions)
     roll, pitch, yaw = (math.radians(a) for a in options["rpy_deg"])
     axes = torch.eye(3, dtype=torch.float64)
     rotation = so3_exp(yaw * axes[2]) @ so3_exp(pitch * axes[1]) @ so3_exp(roll * axes[0])
-    with Simulator(cfg) as sim:
+    claim = RunDir.claim(options["out"], PROG, OUTPUTS, overwrite=options["overwrite"])
+    with claim as run, Simulator(cfg) as sim:
+        out = run.path
         goal = sim.goal(rotation.to(sim.dtype), options["position"])
+        run.start(cfg)
         near_max = float(goal.mu.max()) or 1.0
         title = f"{sim.world.name}: {sim.eye.name} ({sim.eye.n} ommatidia)"
         written = []

@@ -1,0 +1,194 @@
+"""Run directories: one run per directory (refused unless --overwrite, locked while a run writes it,
+config.yaml only once the run has started, nothing left by a run that never started), stale temporary
+files of a killed writer, atomic checkpoints under SIGKILL, and resume against another config."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from hebbvision.checkpoint import load_checkpoint, save_checkpoint
+from hebbvision.programs.cli import eval_main, train_main, view_main
+from hebbvision.rundir import LOCK_FILE, RunDir, RunDirError
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = str(ROOT / "configs" / "smoke.yaml")
+TINY_VIEW = ["--config", SMOKE, "--eye.name", "icosphere", "--eye.subdivisions", "1"]
+TINY = [*TINY_VIEW, "--bootstrap.episodes", "16", "--bootstrap.force_episodes", "16", "--sim.batch_size", "8",
+        "--progress", "false"]  # fmt: skip
+TINY_EVAL = [*TINY, "--eval.controllers", "[none]", "--eval.trials", "1"]
+
+
+def files(directory: Path) -> dict[str, bytes]:
+    """Every file under ``directory`` (the lock file aside) and its bytes: "nothing lost" compares these."""
+    return {
+        str(p.relative_to(directory)): p.read_bytes()
+        for p in sorted(directory.rglob("*"))
+        if p.is_file() and p.name != LOCK_FILE
+    }
+
+
+def one_line_error(err: str, *needles: str) -> str:
+    """The program's stderr: one line ``PROG: error: ...`` holding every needle, no traceback."""
+    lines = [line for line in err.strip().splitlines() if "Warning" not in line and line.strip()]
+    assert "Traceback" not in err, err
+    assert len(lines) == 1 and ": error: " in lines[0], err
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+    return lines[0]
+
+
+def program(script: str, args: list[str], **kw):
+    return subprocess.Popen([sys.executable, script, *args], cwd=ROOT, text=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, **kw)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    """Two real trainings started at once into the same directory: one writes it, the other is refused
+    (exit 2, nothing written). Returns the directory of the run that won, with its seed."""
+    out = tmp_path_factory.mktemp("race") / "run"
+    procs = {s: program("train.py", [*TINY, "--run.seed", str(s), "--out", str(out)]) for s in (1, 2)}
+    results = {seed: (proc.wait(timeout=600), proc.stderr.read()) for seed, proc in procs.items()}
+    assert sorted(rc for rc, _ in results.values()) == [0, 2], results
+    winner = next(seed for seed, (rc, _) in results.items() if rc == 0)
+    _, err = results[3 - winner]
+    # usually still running ("being written by another run"); on a very uneven start, already done
+    one_line_error(err, str(out))
+    assert "being written by another run" in err or "holds an earlier hebbvision-train run" in err
+    return out, winner
+
+
+def test_two_runs_at_once_leave_one_consistent_directory(finished_run):
+    out, seed = finished_run
+    config = (out / "config.yaml").read_text()
+    _, meta = load_checkpoint(out / "checkpoint.safetensors")
+    assert f"seed: {seed}" in config and meta["config"] == config
+    assert json.loads((out / "run.json").read_text())["program"] == "hebbvision-train"
+    assert json.loads((out / "summary.json").read_text())["episodes"] == 32
+
+
+def test_a_new_run_never_replaces_a_finished_one(finished_run, capsys):
+    out, _ = finished_run
+    before = files(out)
+    assert train_main([*TINY, "--out", str(out)]) == 2
+    one_line_error(capsys.readouterr().err, str(out), "holds an earlier hebbvision-train run", "--overwrite")
+    assert eval_main([*TINY_EVAL, "--out", str(out)]) == 2  # eval outputs are kept apart from a training run
+    one_line_error(capsys.readouterr().err, "holds a hebbvision-train run", str(out / "eval"))
+    assert eval_main([*TINY_EVAL, "--out", str(out), "--overwrite"]) == 2  # not even when told to
+    one_line_error(capsys.readouterr().err, "holds a hebbvision-train run")
+    # --overwrite, but the run fails to start (its mesh is missing): the earlier run stays whole
+    missing = ["--world.name", "mesh", "--world.path", str(out / "missing.obj")]
+    assert train_main([*TINY, *missing, "--out", str(out), "--overwrite"]) == 2
+    one_line_error(capsys.readouterr().err, "missing.obj", "no such file")
+    assert files(out) == before
+
+
+def test_overwrite_replaces_the_earlier_run_once_the_new_one_started(tmp_path, capsys):
+    out = tmp_path / "view"
+    assert view_main([*TINY_VIEW, "--out", str(out)]) == 0
+    (out / "tb").mkdir()  # something of the earlier run that this program does not write
+    first = files(out)
+    assert view_main([*TINY_VIEW, "--rpy_deg", "[0, 0, 90]", "--out", str(out)]) == 2
+    one_line_error(capsys.readouterr().err, "holds an earlier hebbvision-view run", "--overwrite")
+    assert files(out) == first
+    assert view_main([*TINY_VIEW, "--rpy_deg", "[0, 0, 90]", "--out", str(out), "--overwrite"]) == 0
+    second = files(out)
+    assert set(second) == set(first) and not (out / "tb").exists()
+    assert second["luminance_cylindrical.png"] != first["luminance_cylindrical.png"]
+
+
+def test_default_out_is_a_fresh_numbered_directory(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs" / "view-3").mkdir(parents=True)
+    assert view_main(TINY_VIEW) == 0
+    assert "writing runs/view-4" in capsys.readouterr().err
+    assert (tmp_path / "runs" / "view-4" / "luminance_mollweide.png").is_file()
+    # a run that fails before it starts leaves no directory behind
+    assert view_main([*TINY_VIEW, "--world.name", "mesh", "--world.path", "missing.obj"]) == 2
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["view-3", "view-4"]
+
+
+def test_a_failed_start_removes_the_directories_it_made(tmp_path, capsys):
+    out = tmp_path / "a" / "b" / "run"
+    missing = ["--world.name", "mesh", "--world.path", str(tmp_path / "no.obj")]
+    assert train_main([*TINY, *missing, "--out", str(out)]) == 2
+    one_line_error(capsys.readouterr().err, "no.obj")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_directory_in_use_is_refused(tmp_path, capsys):
+    with RunDir.claim(tmp_path / "run", "hebbvision-train") as held:
+        holder = rf"being written by another run \(hebbvision-train, pid {os.getpid()}"
+        with pytest.raises(RunDirError, match=holder):
+            RunDir.claim(tmp_path / "run", "hebbvision-train")
+        assert train_main([*TINY, "--out", str(held.path)]) == 2
+        one_line_error(capsys.readouterr().err, "being written by another run", "wait for it")
+    RunDir.claim(tmp_path / "run", "hebbvision-train").release()  # free again
+
+
+def test_out_that_cannot_be_a_directory_is_refused(tmp_path, monkeypatch, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("keep")
+    assert train_main([*TINY, "--out", str(afile)]) == 2
+    one_line_error(capsys.readouterr().err, str(afile), "is a file, not a directory")
+    assert eval_main([*TINY_EVAL, "--out", str(afile / "eval")]) == 2
+    one_line_error(capsys.readouterr().err, f"inside {afile}, which is a file, not a directory")
+    assert afile.read_text() == "keep"
+    readonly = tmp_path / "readonly"
+    readonly.mkdir()
+    real_open = os.open
+
+    def denied(path, *args, **kwargs):  # as a read-only directory answers (root ignores chmod)
+        if str(path).startswith(str(readonly)):
+            raise PermissionError(13, "Permission denied", str(path))
+        return real_open(path, *args, **kwargs)
+
+    monkeypatch.setattr(os, "open", denied)
+    assert train_main([*TINY, "--out", str(readonly)]) == 2
+    err = capsys.readouterr().err
+    one_line_error(err, f"cannot write in {readonly}", "Permission denied", "writable --out")
+    assert list(readonly.iterdir()) == []
+
+
+KILLED_WRITER = """
+import sys, time
+import torch
+import hebbvision.checkpoint as checkpoint
+from safetensors.torch import save_file
+
+path = sys.argv[1]
+
+def slow(tensors, filename, metadata=None):
+    save_file(tensors, filename, metadata=metadata)  # the new checkpoint, whole, in the temporary file
+    open(path + ".written", "w").close()
+    time.sleep(600)  # SIGKILLed here: before the fsync and the rename
+
+checkpoint.save_file = slow
+checkpoint.save_checkpoint(path, {"A": torch.ones(512, 512)}, {"kind": "hebbian", "v": 2})
+"""
+
+
+def test_sigkill_mid_checkpoint_keeps_the_old_one_and_the_next_start_cleans_up(tmp_path, capsys):
+    old_meta = {"kind": "hebbian", "v": 1}
+    path = save_checkpoint(tmp_path / "checkpoint.safetensors", {"A": torch.zeros(4)}, old_meta)
+    old = path.read_bytes()
+    writer = subprocess.Popen([sys.executable, "-c", KILLED_WRITER, str(path)], cwd=ROOT)
+    deadline = time.monotonic() + 300
+    while not Path(f"{path}.written").exists():
+        assert writer.poll() is None and time.monotonic() < deadline, "the writer did not get to write"
+        time.sleep(0.1)
+    writer.send_signal(signal.SIGKILL)
+    writer.wait(timeout=60)
+    assert path.read_bytes() == old and load_checkpoint(path)[1]["v"] == 1
+    (stale,) = tmp_path.glob(".checkpoint.safetensors.*.tmp")
+    assert stale.stat().st_size > 512 * 512 * 4
+    with RunDir.claim(tmp_path, "hebbvision-train", continuing=True):
+        assert not stale.exists() and path.read_bytes() == old
+    assert "removed 1 temporary file(s) (1.0 MB) that a killed run left" in capsys.readouterr().err
