@@ -3,9 +3,11 @@ is allowed."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-__all__ = ["ConfigError", "require", "symmetric_positive_definite"]
+__all__ = ["ConfigError", "finite", "require", "symmetric_positive_definite"]
 
 
 class ConfigError(ValueError):
@@ -13,9 +15,20 @@ class ConfigError(ValueError):
 
 
 def require(key: str, value, ok: bool, allowed: str) -> None:
-    """Raise ConfigError ``key = value: allowed`` unless ``ok``."""
+    """Raise ConfigError ``key = value: allowed`` unless ``ok`` and every number in ``value`` is finite."""
+    if not finite(value):
+        raise ConfigError(f"{key} = {value!r} is not allowed: a finite number ({allowed})")
     if not ok:
         raise ConfigError(f"{key} = {value!r} is not allowed: {allowed}")
+
+
+def finite(value) -> bool:
+    """False if ``value`` is, or (in lists) holds, an infinite or NaN float: no setting takes one."""
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, (list, tuple)):
+        return all(finite(v) for v in value)
+    return True
 
 
 def symmetric_positive_definite(values: list[float]) -> bool:

@@ -8,8 +8,10 @@ what is allowed. The same parser serves the CLI and Python (``load_config``), so
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import os
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,7 +20,7 @@ import yaml
 from jsonargparse import ArgumentParser, set_parsing_settings
 
 from ..atomic import atomic_write_text
-from .base import ConfigError
+from .base import ConfigError, finite
 from .evaluation import EvalConfig
 from .learning import BackpropConfig, BootstrapConfig
 from .physics import (
@@ -31,11 +33,13 @@ from .physics import (
     SimConfig,
     WorldConfig,
 )
+from .yamlfile import config_files, load_yaml, read_config_file
 
 __all__ = [
     "Config",
     "build_parser",
     "config_from_dict",
+    "config_from_yaml",
     "config_to_dict",
     "config_yaml",
     "load_config",
@@ -93,11 +97,16 @@ def config_from_dict(values: dict) -> Config:
     """Nested dict -> Config, running every section's value checks; keys must exist."""
     built = {}
     for name, cls in sections().items():
-        given = dict(values.get(name) or {})
+        given = values.get(name) or {}
+        if not isinstance(given, dict):
+            raise ConfigError(f"{name} = {given!r} is not allowed: a mapping of the section's keys")
         allowed = [g.name for g in dataclasses.fields(cls)]
         unknown = set(given) - set(allowed)
         if unknown:
             raise ConfigError(f"unknown key(s) {sorted(unknown)} in section '{name}'; allowed: {allowed}")
+        for key, value in given.items():
+            if not finite(value):
+                raise ConfigError(f"{name}.{key} = {value!r} is not allowed: a finite number (not inf, nan)")
         try:
             built[name] = cls(**given)
         except ConfigError as err:
@@ -110,6 +119,16 @@ def config_from_dict(values: dict) -> Config:
 
 def config_to_dict(cfg: Config) -> dict:
     return dataclasses.asdict(cfg)
+
+
+def config_from_yaml(text: str, source: str) -> Config:
+    """The Config of a YAML text (a checkpoint's stored config), read as strictly as a --config file;
+    ConfigError naming ``source``."""
+    values = load_yaml(text, source)
+    try:
+        return config_from_dict(values)
+    except ConfigError as err:
+        raise ConfigError(f"{source}: {err}") from None
 
 
 def parse_args(argv: list[str] | None, prog: str, description: str, extra=None) -> tuple[Config, dict]:
@@ -129,13 +148,10 @@ def parse_args(argv: list[str] | None, prog: str, description: str, extra=None) 
         elif item is not None:
             item(parser)
     flags = _boolean_options([c for c in extras if isinstance(c, type)])
-    ns = parser.parse_args(_normalized(list(sys.argv[1:] if argv is None else argv), flags))
-    values = ns.as_dict()
+    argv = _normalized(list(sys.argv[1:] if argv is None else argv), flags)
+    values = _parse_raising(parser, argv).as_dict()
     names = sections()
-    try:
-        cfg = config_from_dict({k: v for k, v in values.items() if k in names})
-    except ConfigError as err:
-        parser.error(str(err))
+    cfg = config_from_dict({k: v for k, v in values.items() if k in names})
     options = {k: v for k, v in values.items() if k not in names and k != "config"}
     return cfg, options
 
@@ -150,13 +166,22 @@ def _boolean_options(extras: list[type]) -> set[str]:
     return flags
 
 
-def _normalized(argv: list[str], flags: set[str]) -> list[str]:
+_NEGATIVE = re.compile(r"-(\d+\.?\d*|\.\d+)(e[-+]?\d+)?|-\.?inf|-\.?nan", re.IGNORECASE)
+"""A negative number argparse would take for an option (it knows only -1 and -1.5, not -1e-6)."""
+
+
+def _normalized(argv: list[str], flags: set[str] = frozenset()) -> list[str]:
     """``argv`` with a lone boolean option (``--overwrite`` followed by another option or nothing) as
-    ``--overwrite=true``."""
+    ``--overwrite=true`` and ``--key -1e-6`` as ``--key=-1e-6``."""
     out = []
     for i, arg in enumerate(argv):
-        lone = i + 1 == len(argv) or argv[i + 1].startswith("--")
-        out.append(f"{arg}=true" if arg in flags and lone else arg)
+        following = argv[i + 1] if i + 1 < len(argv) else None
+        if out and out[-1].startswith("--") and "=" not in out[-1] and _NEGATIVE.fullmatch(arg):
+            out[-1] = f"{out[-1]}={arg}"
+        elif arg in flags and (following is None or following.startswith("--")):
+            out.append(f"{arg}=true")
+        else:
+            out.append(arg)
     return out
 
 
@@ -167,16 +192,28 @@ def load_config(path: str | os.PathLike | None = None, overrides: list[str] | tu
     """
     parser = build_parser("load_config")
     argv = (["--config", str(path)] if path is not None else []) + list(overrides)
-    values = _parse_raising(parser, argv).as_dict()
+    values = _parse_raising(parser, _normalized(argv)).as_dict()
     return config_from_dict({k: v for k, v in values.items() if k != "config"})
 
 
-def _parse_raising(parser, argv):
+def _parse_raising(parser, argv: list[str]):
+    """``parser.parse_args(argv)``, every --config file read strictly first (``yamlfile``); a parse
+    error is a one-line ConfigError (``--help`` still exits after printing)."""
+    for path in config_files(argv):
+        read_config_file(path)
     parser.exit_on_error = False
     try:
         return parser.parse_args(argv)
-    except Exception as err:  # jsonargparse raises ArgumentError with the key in its message
-        raise ConfigError(f"{err} (every key and its type: hebbvision-train --help)") from None
+    except (argparse.ArgumentError, ValueError, TypeError) as err:  # jsonargparse names the key
+        prog = parser.prog if parser.prog != "load_config" else "hebbvision-train"
+        raise ConfigError(f"{_one_line(err)} (every key and its type: {prog} --help)") from None
+
+
+def _one_line(err: Exception) -> str:
+    """jsonargparse's message on one line, Python's type reprs as plain names."""
+    text = " ".join(str(err).split())
+    text = re.sub(r'Parser key "([^"]+)": ', r"\1: ", text)
+    return re.sub(r"<class '([\w.]+)'>", r"\1", text)
 
 
 def config_yaml(cfg: Config) -> str:

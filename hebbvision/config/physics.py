@@ -172,6 +172,12 @@ class WorldConfig:
             "a mesh file path when world.name is mesh",
         )
         require("sky_luminance", self.sky_luminance, 0 <= self.sky_luminance <= 1, "a luminance in [0, 1]")
+        require(
+            "default_luminance",
+            self.default_luminance,
+            self.default_luminance is None or 0 <= self.default_luminance <= 1,
+            "None or a luminance in [0, 1]",
+        )
 
 
 @dataclass

@@ -34,13 +34,14 @@ import matplotlib
 import torch
 from tqdm import tqdm
 
-from ..config import Config, ConfigError, config_to_dict, parse_args, with_subrays
+from ..config import Config, ConfigError, config_to_dict, with_subrays
 from ..control import law_from_config, make_law
 from ..evaluation import closed_loop, final_errors, success
 from ..geometry import DEG, random_poses_around
 from ..learning import Bootstrapper, ForwardModelRegression, HeldOut, PolicyRegression, known_geometry_cosines
 from ..rundir import RunDir, claimed, open_writer, peak_rss_mb, write_json
 from ..simulator import Simulator
+from .options import parse_program
 
 matplotlib.use("Agg")  # headless: the figure goes to a file and TensorBoard
 import matplotlib.pyplot as plt
@@ -270,6 +271,6 @@ def plot_learning_curve(results: dict, path: Path):
 
 def main(argv: list[str] | None = None) -> int:
     """Learning curves at equal episodes: Hebbian bootstrapping against both backprop recipes."""
-    cfg, opts = parse_args(argv, "hebbvision-compare", __doc__, extra=CompareOptions)
+    cfg, opts = parse_program(argv, PROG, __doc__, extra=CompareOptions)
     compare(cfg, opts)
     return 0

@@ -6,16 +6,16 @@ from __future__ import annotations
 import dataclasses
 import json
 
-from ..config import parse_args
 from ..control import contrast_report
 from ..simulator import Simulator
+from .options import parse_program
 
 __all__ = ["main"]
 
 
 def main(argv: list[str] | None = None) -> int:
     """Print the ContrastReport at the world's default goal as one JSON line (float64 simulation)."""
-    cfg, _ = parse_args(argv, "hebbvision-contrast", main.__doc__)
+    cfg, _ = parse_program(argv, "hebbvision-contrast", main.__doc__)
     cfg = dataclasses.replace(cfg, run=dataclasses.replace(cfg.run, dtype="float64"))
     with Simulator(cfg) as sim:
         goal = sim.goal()

@@ -23,7 +23,7 @@ from PIL import Image
 from tqdm import tqdm
 
 from ..checkpoint import load_checkpoint
-from ..config import Config, parse_args, with_subrays
+from ..config import Config, with_subrays
 from ..evaluation import build_controllers, check_goal, evaluation_summary, plan_runs, run_item
 from ..evaluation.figures import convergent_figure, roa_figure
 from ..evaluation.table import markdown_table
@@ -32,6 +32,7 @@ from ..rundir import RunDir, atomic_write_text, claimed, distributed, gather_obj
 from ..scenes import world_from_config
 from ..simulator import Simulator
 from ..tb import figure_image
+from .options import parse_program
 
 __all__ = ["OUTPUTS", "EvalOptions", "evaluate", "main"]
 
@@ -196,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     with tempfile.TemporaryDirectory() as tmpdir:
         argv = _checkpoint_base(argv, tmpdir)
-        cfg, options = parse_args(argv, PROG, main.__doc__, extra=(EvalOptions, _add_checkpoint_option))
+        cfg, options = parse_program(argv, PROG, main.__doc__, extra=(EvalOptions, _add_checkpoint_option))
     with RunDir.claim(options["out"], PROG, OUTPUTS, overwrite=options["overwrite"]) as run:
         summary = evaluate(cfg, run, options["checkpoint"] or (), progress=options["progress"])
     out = run.path

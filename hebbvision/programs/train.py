@@ -20,7 +20,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ..checkpoint import CheckpointError, library_versions, load_checkpoint, save_checkpoint
-from ..config import Config, config_yaml, parse_args, with_subrays
+from ..config import Config, config_yaml, with_subrays
 from ..learning import HeldOut, Learner, Snapshot, known_geometry_cosines, make_learner
 from ..rundir import (
     RunDir,
@@ -33,6 +33,7 @@ from ..rundir import (
 )
 from ..simulator import Simulator
 from ..tb import receptive_field_images
+from .options import parse_program
 
 __all__ = ["CHECKPOINT", "OUTPUTS", "PROG", "TrainOptions", "main", "resume_from", "save_learner_checkpoint",
            "train"]  # fmt: skip
@@ -237,7 +238,7 @@ def _train_loop(learner: Learner, heldout, out: Path, writer, rank, world_size, 
 
 def main(argv: list[str] | None = None) -> int:
     """Bootstrap the control tensors (Algorithm 1) in a simulated world; see README."""
-    cfg, options = parse_args(argv, PROG, main.__doc__, extra=TrainOptions)
+    cfg, options = parse_program(argv, PROG, main.__doc__, extra=TrainOptions)
     summary = train(
         cfg, options["out"], options["resume"], progress=options["progress"], overwrite=options["overwrite"]
     )

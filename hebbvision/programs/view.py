@@ -7,11 +7,11 @@ from dataclasses import dataclass, field
 
 import torch
 
-from ..config import parse_args
 from ..geometry import so3_exp
 from ..plotting import save_eye_image
 from ..rundir import RunDir
 from ..simulator import Simulator
+from .options import parse_program
 
 __all__ = ["OUTPUTS", "PROG", "ViewOptions", "main"]
 
@@ -39,7 +39,7 @@ class ViewOptions:
 
 def main(argv: list[str] | None = None) -> int:
     """Picture what the eye sees: luminance and nearness on cylindrical and Mollweide maps (PNG)."""
-    cfg, options = parse_args(argv, PROG, main.__doc__, extra=ViewOptions)
+    cfg, options = parse_program(argv, PROG, main.__doc__, extra=ViewOptions)
     roll, pitch, yaw = (math.radians(a) for a in options["rpy_deg"])
     axes = torch.eye(3, dtype=torch.float64)
     rotation = so3_exp(yaw * axes[2]) @ so3_exp(pitch * axes[1]) @ so3_exp(roll * axes[0])
