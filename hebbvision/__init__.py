@@ -2,19 +2,24 @@
 
 A batched torch simulator of a fully actuated rigid body on SE(3) that sees 3D worlds through the
 *Drosophila* compound eye, the control laws of Han, Censi, Straw & Murray as one tensor controller,
-and Hebbian bootstrapping of its control tensors. Heavy submodules (scenes, render, learning, programs) are
-imported on first use of their names, so ``import hebbvision`` stays light (docs/architecture.md: the
-layers).
+and Hebbian bootstrapping of its control tensors. Every name is imported on first use, so ``import
+hebbvision`` (and the programs' entry points, which start by importing ``hebbvision.programs.cli``) costs
+nothing before the programs' Ctrl-C and error handling is in place (docs/architecture.md: the layers).
 """
 
 import importlib
 
-from .config import Config, ConfigError, load_config, save_config
-from .dynamics import BodyParams, BodyState, NonFiniteStateError, RigidBody
-
 __version__ = "0.1.0"
 
 _LAZY = {
+    "Config": "config",
+    "ConfigError": "config",
+    "load_config": "config",
+    "save_config": "config",
+    "BodyParams": "dynamics",
+    "BodyState": "dynamics",
+    "NonFiniteStateError": "dynamics",
+    "RigidBody": "dynamics",
     "Eye": "eye",
     "get_eye": "eye",
     "available_eyes": "eye",

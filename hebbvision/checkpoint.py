@@ -9,6 +9,7 @@ the same directory, fsync, then ``os.replace``, so a crash mid-write leaves the 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -17,25 +18,31 @@ import numpy
 import safetensors
 import torch
 import trimesh
-import yaml
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
 from . import __version__
 from .atomic import atomic_path
-from .config import config_from_dict
+from .config import Config, ConfigError, config_from_yaml
 from .control import learned_controller
 from .eye import eye_from_config
 
 __all__ = [
     "FORMAT",
     "CheckpointError",
+    "checkpoint_config",
     "eye_from_checkpoint",
     "library_versions",
     "load_checkpoint",
     "load_controller",
+    "read_meta",
+    "require_meta",
     "save_checkpoint",
 ]
+
+CONTROLLER_META = {"config": str, "eye_identity": str, "eye_name": str, "n": int}
+"""What every learned controller's checkpoint holds in its metadata (``require_meta``)."""
+_REWRITE = "use the checkpoint.safetensors that hebbvision-train wrote (or train again)"
 
 FORMAT = "hebbvision-checkpoint/1"
 
@@ -65,9 +72,9 @@ def save_checkpoint(path: str | os.PathLike, tensors: dict[str, torch.Tensor], m
     return path
 
 
-def load_checkpoint(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict]:
-    """(tensors, meta) from a checkpoint; CheckpointError naming the problem for a missing file, a file
-    of another type, a truncated file or another format version."""
+def read_meta(path: str | os.PathLike) -> dict:
+    """The metadata of a checkpoint, without reading its tensors; CheckpointError naming the problem for a
+    missing file, a file of another type, a truncated file, another format version or edited metadata."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(
@@ -88,15 +95,57 @@ def load_checkpoint(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], d
     try:
         with safe_open(str(path), framework="pt") as fh:
             metadata = fh.metadata() or {}
-        tensors = load_file(str(path))
     except (SafetensorError, ValueError, OSError, RuntimeError) as err:
-        raise CheckpointError(
-            f"{path}: damaged or truncated checkpoint ({err}); use an earlier copy or "
-            "re-run training with --resume from the last good checkpoint"
-        ) from None
+        raise _damaged(path, err) from None
     if metadata.get("format") != FORMAT:
         raise CheckpointError(f"{path}: format {metadata.get('format')!r}, this hebbvision reads {FORMAT!r}")
-    return tensors, json.loads(metadata["meta"])
+    try:
+        meta = json.loads(metadata["meta"])
+    except KeyError:
+        raise CheckpointError(f"{path}: its metadata has no 'meta' entry (edited?): {_REWRITE}") from None
+    except ValueError as err:
+        message = f"{path}: its metadata 'meta' is not JSON ({err}; edited?): {_REWRITE}"
+        raise CheckpointError(message) from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{path}: its metadata 'meta' is not a JSON object (edited?): {_REWRITE}")
+    return meta
+
+
+def _damaged(path: Path, err: Exception) -> CheckpointError:
+    return CheckpointError(
+        f"{path}: damaged or truncated checkpoint ({err}); use an earlier copy or "
+        "re-run training with --resume from the last good checkpoint"
+    )
+
+
+def load_checkpoint(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict]:
+    """(tensors, meta) from a checkpoint; CheckpointError as ``read_meta`` says, or for damaged tensors."""
+    meta = read_meta(path)
+    try:
+        tensors = load_file(str(path))
+    except (SafetensorError, ValueError, OSError, RuntimeError) as err:
+        raise _damaged(Path(path), err) from None
+    return tensors, meta
+
+
+def require_meta(path: str | os.PathLike, meta: dict, fields: dict[str, type]) -> None:
+    """CheckpointError naming the entries of ``fields`` (name -> type) that ``meta`` lacks or has of
+    another type: a checkpoint whose metadata was edited, or not written by hebbvision-train."""
+    # bool is an int to isinstance, and never a valid counter or identity here
+    bad = [k for k, t in fields.items() if not isinstance(meta.get(k), t) or isinstance(meta.get(k), bool)]
+    if bad:
+        names = ", ".join(map(repr, bad))
+        raise CheckpointError(f"{path}: its metadata lacks a valid {names} (edited?): {_REWRITE}")
+
+
+def checkpoint_config(path: str | os.PathLike, meta: dict) -> Config:
+    """The config a checkpoint stores, read as strictly as a --config file; CheckpointError naming the
+    checkpoint if it is missing or unusable."""
+    require_meta(path, meta, {"config": str})
+    try:
+        return config_from_yaml(meta["config"], f"the config stored in {path}")
+    except ConfigError as err:
+        raise CheckpointError(f"{err}; {_REWRITE}") from None
 
 
 def load_controller(
@@ -110,6 +159,13 @@ def load_controller(
     control.precision; "auto" is resolved for ``device`` when the law is built).
     """
     tensors, meta = load_checkpoint(path)
+    require_meta(path, meta, CONTROLLER_META)
+    missing = [k for k in ("A", "B") if k not in tensors]
+    if missing:
+        raise CheckpointError(f"{path}: holds no tensor {', '.join(missing)}: {_REWRITE}")
+    cfg = checkpoint_config(path, meta)
+    if precision is not None:
+        cfg = dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, precision=precision))
     if eye is not None and eye.identity() != meta["eye_identity"]:
         raise CheckpointError(
             f"{path} was learned with eye {meta['eye_name']!r} (identity {meta['eye_identity'][:12]}…, "
@@ -119,10 +175,6 @@ def load_controller(
             "again for this eye, or pass the eye from the checkpoint's config "
             "(hebbvision.checkpoint.eye_from_checkpoint)"
         )
-    stored = yaml.safe_load(meta["config"])
-    if precision is not None:
-        stored.setdefault("control", {})["precision"] = precision
-    cfg = config_from_dict(stored)
     ctrl = learned_controller(
         tensors["A"],
         tensors["B"],
@@ -137,8 +189,9 @@ def load_controller(
 
 def eye_from_checkpoint(path: str | os.PathLike):
     """The eye a checkpoint was learned with, rebuilt from its stored config and checked by identity."""
-    _, meta = load_checkpoint(path)
-    eye = eye_from_config(config_from_dict(yaml.safe_load(meta["config"])).eye)
+    meta = read_meta(path)
+    require_meta(path, meta, CONTROLLER_META)
+    eye = eye_from_config(checkpoint_config(path, meta).eye)
     if eye.identity() != meta["eye_identity"]:
         raise CheckpointError(
             f"{path}: rebuilding eye {meta['eye_name']!r} from the stored config gave another "

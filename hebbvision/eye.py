@@ -21,7 +21,12 @@ from scipy.spatial import Delaunay, cKDTree
 from . import eye_operators as ops
 from .config import EyeConfig
 
-__all__ = ["Eye", "available_eyes", "eye_from_config", "get_eye", "make_eye", "register_eye"]
+__all__ = ["Eye", "EyeError", "available_eyes", "eye_from_config", "get_eye", "make_eye", "register_eye"]
+
+class EyeError(ValueError):
+    """An eye that cannot be built (an unknown name, an eye file that is missing or malformed, directions
+    that are not distinct unit vectors); the message names the file and line and what to do."""
+
 
 FSEE_FWHM_FACTOR = 1.1
 """fsee: Gaussian acceptance FWHM Δρ = 1.1 × the mean interommatidial angle."""
@@ -157,17 +162,17 @@ def make_eye(
     solid angles = Voronoi cells clipped to a cap of 1.5 × the local mean neighbour angle.
     """
     d = np.asarray(directions, dtype=np.float64)
-    norms = np.linalg.norm(d, axis=1, keepdims=True)
     if d.ndim != 2 or d.shape[1] != 3 or len(d) < 4:
-        raise ValueError(f"eye {name!r}: need (n >= 4, 3) directions, got shape {d.shape}")
+        raise EyeError(f"eye {name!r}: need (n >= 4, 3) directions, got shape {d.shape}")
+    if not np.all(np.isfinite(d)):
+        raise EyeError(f"eye {name!r}: non-finite direction at row {int(np.argmin(np.isfinite(d).all(1)))}")
+    norms = np.linalg.norm(d, axis=1, keepdims=True)
     if np.any(norms < 1e-12):
-        raise ValueError(f"eye {name!r}: zero-length direction at row {int(np.argmin(norms))}")
+        raise EyeError(f"eye {name!r}: zero-length direction at row {int(np.argmin(norms))}")
     d = d / norms
-    gap, nearest = cKDTree(d).query(d, k=2)
-    if np.any(gap[:, 1] < 1e-12):
-        i = int(np.argmin(gap[:, 1]))
-        other = sorted(set(nearest[i].tolist()) - {i}) or [i]  # a tie may list i itself second
-        raise ValueError(f"eye {name!r}: rows {i} and {other[0]} are the same direction")
+    same = _same_direction(d)
+    if same is not None:
+        raise EyeError(f"eye {name!r}: rows {same[0]} and {same[1]} are the same direction")
     edges = ops.delaunay_edges(d) if neighbors is None else np.asarray(neighbors, dtype=np.int64)
     spacing = ops.mean_neighbor_angles(d, edges)
     if acceptance_fwhm is None:
@@ -181,6 +186,16 @@ def make_eye(
         neighbors=torch.from_numpy(np.ascontiguousarray(edges)),
         acceptance_fwhm=torch.as_tensor(acceptance_fwhm, dtype=torch.float64),
     )
+
+
+def _same_direction(d: np.ndarray) -> tuple[int, int] | None:
+    """Two rows of the unit directions ``d`` that point the same way (first, second), or None."""
+    gap, nearest = cKDTree(d).query(d, k=2)
+    if not np.any(gap[:, 1] < 1e-12):
+        return None
+    i = int(np.argmin(gap[:, 1]))
+    other = sorted(set(nearest[i].tolist()) - {i}) or [i]  # a tie may list i itself second
+    return min(i, other[0]), max(i, other[0])
 
 
 _REGISTRY: dict[str, Callable[..., Eye]] = {}
@@ -204,7 +219,7 @@ def available_eyes() -> list[str]:
 def get_eye(name: str, **kwargs) -> Eye:
     """An Eye from the registry, e.g. get_eye("buchner71") or get_eye("icosphere", subdivisions=3)."""
     if name not in _REGISTRY:
-        raise ValueError(f"unknown eye {name!r}; available: {', '.join(available_eyes())}")
+        raise EyeError(f"unknown eye {name!r}; available: {', '.join(available_eyes())}")
     return _REGISTRY[name](**kwargs)
 
 
@@ -284,7 +299,7 @@ def pinhole(width: int = 64, height: int = 48, fov_deg: float = 90.0) -> Eye:
     solid angles. `fov_deg` is the horizontal field of view.
     """
     if not 0.0 < fov_deg < 180.0:
-        raise ValueError(f"pinhole: fov_deg must be in (0, 180), got {fov_deg}")
+        raise EyeError(f"pinhole: fov_deg must be in (0, 180), got {fov_deg}")
     f = (width / 2.0) / np.tan(np.radians(fov_deg) / 2.0)
     rows, cols = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
     y = width / 2.0 - (cols + 0.5)  # column 0 is the leftmost, i.e. the largest +Y
@@ -301,10 +316,15 @@ def pinhole(width: int = 64, height: int = 48, fov_deg: float = 90.0) -> Eye:
     return make_eye(f"pinhole{width}x{height}", d, neighbors=ops.symmetric_edges(pairs), solid_angles=omega)
 
 
-def _parse_rows(path: str | Path, kind: str, columns: int, allow_header: bool) -> tuple[np.ndarray, list]:
-    """(n, columns) floats from a text file split on commas/whitespace, and each row's line number."""
+def _parse_rows(path: str | Path, kind: str, columns: str, allow_header: bool) -> tuple[np.ndarray, list]:
+    """(n, len(columns.split())) floats from a text file split on commas/whitespace, and each row's line
+    number; ``columns`` names them for the messages."""
+    width = len(columns.split())
+    try:
+        lines = Path(path).read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as err:
+        raise EyeError(f"{kind} eye file {path}: cannot be read ({err}): check eye.path") from None
     rows, numbers = [], []
-    lines = Path(path).read_text().splitlines()
     for number, line in enumerate(lines, start=1):
         text = line.split("#", 1)[0].strip()
         if not text:
@@ -315,13 +335,16 @@ def _parse_rows(path: str | Path, kind: str, columns: int, allow_header: bool) -
         except ValueError:
             if allow_header and not rows and number == _first_content_line(lines):
                 continue  # a header row such as "x,y,z"
-            raise ValueError(f"{kind} {path}: line {number}: not numbers: {line!r}") from None
-        if len(values) != columns or not np.all(np.isfinite(values)):
-            raise ValueError(f"{kind} {path}: line {number}: expected {columns} finite numbers: {line!r}")
+            raise EyeError(f"{kind} eye file {path}: line {number}: not numbers: {line!r}") from None
+        if len(values) != width or not np.all(np.isfinite(values)):
+            raise EyeError(
+                f"{kind} eye file {path}: line {number}: expected {width} finite numbers ({columns}), got "
+                f"{line!r}: fix or remove that line"
+            )
         rows.append(values)
         numbers.append(number)
     if not rows:
-        raise ValueError(f"{kind} {path}: no data rows")
+        raise EyeError(f"{kind} eye file {path}: no data rows (one ommatidium per line: {columns})")
     return np.asarray(rows, dtype=np.float64), numbers
 
 
@@ -331,15 +354,29 @@ def _first_content_line(lines: list[str]) -> int:
 
 def _check_rows(bad: np.ndarray, numbers: list, kind: str, path, what: str) -> None:
     if np.any(bad):
-        raise ValueError(f"{kind} {path}: line {numbers[int(np.argmax(bad))]}: {what}")
+        raise EyeError(f"{kind} eye file {path}: line {numbers[int(np.argmax(bad))]}: {what}")
+
+
+def _directions_from_file(d: np.ndarray, numbers: list, kind: str, path) -> np.ndarray:
+    """The rows' directions, refused by line when zero-length or repeated."""
+    norms = np.linalg.norm(d, axis=1)
+    _check_rows(norms < 1e-12, numbers, kind, path, "zero-length direction: fix or remove that line")
+    same = _same_direction(d / norms[:, None])
+    if same is not None:
+        first, second = (numbers[i] for i in same)
+        raise EyeError(
+            f"{kind} eye file {path}: lines {first} and {second} are the same direction: remove one of them"
+        )
+    if len(d) < 4:
+        raise EyeError(f"{kind} eye file {path}: {len(d)} directions; an eye needs at least 4")
+    return d
 
 
 @register_eye("csv")
 def csv_eye(path: str | Path) -> Eye:
     """Directions x,y,z one per line (optional header, '#' comments), body frame; normalised."""
-    d, numbers = _parse_rows(path, "csv", 3, allow_header=True)
-    _check_rows(np.linalg.norm(d, axis=1) < 1e-12, numbers, "csv", path, "zero-length direction")
-    return make_eye(Path(path).stem, d)
+    d, numbers = _parse_rows(path, "csv", "x y z", allow_header=True)
+    return make_eye(Path(path).stem, _directions_from_file(d, numbers, "csv", path))
 
 
 @register_eye("compoundray")
@@ -349,8 +386,8 @@ def compoundray_eye(path: str | Path) -> Eye:
     Positions and focal offsets are not used (ommatidia are treated as co-located, far scenes); the
     acceptance angle is used as the FWHM. Directions are taken as given in the body frame.
     """
-    rows, numbers = _parse_rows(path, "compoundray", 8, allow_header=False)
-    zero = np.linalg.norm(rows[:, 3:6], axis=1) < 1e-12
-    _check_rows(zero, numbers, "compoundray", path, "zero-length direction")
+    columns = "x y z dx dy dz acceptance_angle focal_offset"
+    rows, numbers = _parse_rows(path, "compoundray", columns, allow_header=False)
     _check_rows(rows[:, 6] <= 0, numbers, "compoundray", path, "acceptance angle must be > 0")
-    return make_eye(Path(path).stem, rows[:, 3:6], acceptance_fwhm=rows[:, 6])
+    directions = _directions_from_file(rows[:, 3:6], numbers, "compoundray", path)
+    return make_eye(Path(path).stem, directions, acceptance_fwhm=rows[:, 6])

@@ -24,7 +24,11 @@ from .optics import make_filter, quantize_8bit, shot_noise
 from .render.renderer import EyeRenderer
 from .scenes import World, world_from_config
 
-__all__ = ["Goal", "Observation", "Simulator"]
+__all__ = ["Goal", "NoFreePoseError", "Observation", "Simulator"]
+
+
+class NoFreePoseError(RuntimeError):
+    """No random pose clear of surfaces by ``sim.clearance`` inside the world's flight box."""
 
 
 @dataclass(frozen=True)
@@ -129,10 +133,11 @@ class Simulator:
             todo = todo[~ok]
             if len(todo) == 0:
                 return rot, pos
-        raise RuntimeError(
+        box = self.world.flight_box.round(3).tolist()
+        raise NoFreePoseError(
             f"{len(todo)} of {n} random poses found no spot {self.cfg.sim.clearance} m clear of surfaces in "
-            f"{max_tries} tries inside the flight box {self.world.flight_box.tolist()}: lower sim.clearance "
-            "or give the world a roomier flight box."
+            f"{max_tries} tries inside the flight box {box}: lower sim.clearance or give the world a roomier "
+            "flight box."
         )
 
     # ---- images --------------------------------------------------------------------------------

@@ -3,13 +3,17 @@ the fix, no traceback (unless --debug), nothing written. The programs' entry poi
 what the console scripts and ./train call) are run in this process where nothing but their output
 matters, through subprocess where the process itself does (the exit status, --debug)."""
 
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+import torch
+from safetensors.torch import save_file
 
-from hebbvision.config import ConfigError, load_config
+from hebbvision.checkpoint import FORMAT, save_checkpoint
+from hebbvision.config import ConfigError, config_yaml, load_config
 from hebbvision.programs.cli import eval_main, train_main, view_main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -111,3 +115,187 @@ def test_debug_shows_the_traceback_and_the_exit_status_is_real(tmp_path):
     one_line_error(plain.stderr, "hebbvision-train: error: control.k_p = inf")
     debug = subprocess.run([*args, "--debug"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert debug.returncode != 0 and "Traceback" in debug.stderr and "ConfigError" in debug.stderr
+
+
+# ---- eye files, meshes, worlds without room -------------------------------------------------------
+EYE_FILES = {
+    "cols.csv": ("x,y,z\n1,0,0\n1,0\n0,0,1\n-1,0,0\n0,1,0\n", ["line 3: expected 3 finite numbers (x y z)"]),
+    "nan.csv": ("1,0,0\nnan,1,0\n0,0,1\n-1,0,0\n0,1,0\n", ["line 2: expected 3 finite numbers"]),
+    "zero.csv": ("1,0,0\n0,0,0\n0,0,1\n-1,0,0\n0,1,0\n", ["line 2: zero-length direction"]),
+    "dup.csv": ("1,0,0\n0,1,0\n0,0,1\n-1,0,0\n2,0,0\n", ["lines 1 and 5 are the same direction: remove one"]),
+    "few.csv": ("1,0,0\n0,1,0\n", ["2 directions; an eye needs at least 4"]),
+    "cols.eye": ("0 0 0 1 0 0 0.1\n", ["line 1: expected 8 finite numbers", "acceptance_angle"]),
+    "nan.eye": ("0 0 0 1 0 0 0.1 0\n0 0 0 nan 1 0 0.1 0\n", ["line 2: expected 8 finite numbers"]),
+    "zero.eye": ("0 0 0 1 0 0 0.1 0\n0 0 0 0 0 0 0.1 0\n", ["line 2: zero-length direction"]),
+}
+
+
+@pytest.mark.parametrize("name", sorted(EYE_FILES))
+def test_bad_eye_files_name_file_line_and_fix(capsys, tmp_path, name):
+    text, needles = EYE_FILES[name]
+    path = tmp_path / name
+    path.write_text(text)
+    kind = "csv" if name.endswith(".csv") else "compoundray"
+    refused(capsys, tmp_path, "view", ["--eye.name", kind, "--eye.path", str(path)], str(path), *needles)
+
+
+def test_a_missing_eye_file_is_named(capsys, tmp_path):
+    missing = str(tmp_path / "none.csv")
+    refused(capsys, tmp_path, "view", ["--eye.name", "csv", "--eye.path", missing], missing, "check eye.path")
+
+
+MESHES = {
+    "empty.obj": ("o nothing\n", ["contains no triangles"]),
+    "garbage.glb": (bytes(range(256)) * 8, ["could not be loaded as a mesh", "Supported formats"]),
+    "nan.obj": (
+        "v 0 0 0 1 0 0\nv 1 0 0 0 1 0\nv nan 1 0 0 0 1\nv 0 0 1 1 1 1\nf 1 2 3\nf 1 2 4\n",
+        ["1 vertices with NaN or infinite coordinates", "fix or remove them"],
+    ),
+    "far.obj": (
+        "v 1e9 0 0 1 0 0\nv 1000000001 0 0 0 1 0\nv 1e9 1 0 0 0 1\nv 1e9 0 1 1 1 1\nf 1 2 3\nf 1 2 4\n",
+        ["reach 1e+09 m from the origin", "resolves only 64 m", "recentre the mesh"],
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(MESHES))
+def test_meshes_that_would_render_wrong_are_refused_at_load(capsys, tmp_path, name):
+    data, needles = MESHES[name]
+    path = tmp_path / name
+    path.write_bytes(data if isinstance(data, bytes) else data.encode())
+    refused(capsys, tmp_path, "view", [*SMALL, "--world.name", "mesh", "--world.path", str(path)], *needles)
+
+
+@pytest.mark.parametrize("name", ["train", "view"])
+def test_a_missing_mesh_is_named(capsys, tmp_path, name):
+    missing = str(tmp_path / "scene.glb")
+    world = ["--world.name", "mesh", "--world.path", missing]
+    refused(capsys, tmp_path, name, [*SMALL, *world], f"{missing}: no such file")
+
+
+def test_a_world_without_room_fails_before_the_run_starts(capsys, tmp_path):
+    tiny = ["--bootstrap.episodes", "8", "--bootstrap.force_episodes", "8", "--sim.batch_size", "8"]
+    refused(capsys, tmp_path, "train", [*SMALL, *tiny, "--sim.clearance", "1e6"], "lower sim.clearance")
+
+
+# ---- checkpoints: edited, foreign, malicious; resume against another config -----------------------
+TRAIN = [*SMALL, "--bootstrap.episodes", "16", "--bootstrap.force_episodes", "16", "--sim.batch_size", "8"]
+
+
+def checkpoint(path: Path, **changes) -> str:
+    """A checkpoint as hebbvision-train writes one (of TRAIN's config), its metadata changed as given
+    (None: the entry removed)."""
+    meta = {"kind": "hebbian", "law": "bootstrapped", "n": 42, "eye_name": "icosphere1",
+            "eye_identity": "0" * 64, "config": config_yaml(load_config(SMOKE, TRAIN[2:])), "next_batch": 4,
+            "episodes": 32, "seconds": 1.0}  # fmt: skip
+    meta = {k: v for k, v in {**meta, **changes}.items() if v is not None}
+    save_checkpoint(path, {"A": torch.zeros(42, 3, 42), "B": torch.zeros(42, 3, 42)}, meta)
+    return str(path)
+
+
+class Payload:
+    """Pickled, it asks to run a command when unpickled."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return os.system, (f"touch {self.marker}",)
+
+
+def test_malicious_files_are_refused_and_never_run(capsys, tmp_path):
+    marker = tmp_path / "pwned"
+    pickle = tmp_path / "checkpoint.safetensors"
+    torch.save({"A": Payload(marker)}, pickle)  # a torch pickle named like a checkpoint
+    refused(capsys, tmp_path, "eval", ["--checkpoint", str(pickle)], str(pickle), "not a safetensors file")
+    refused(capsys, tmp_path, "train", [*TRAIN, "--resume", str(pickle)], "not a safetensors file")
+    tagged = checkpoint(
+        tmp_path / "tagged.safetensors", config=f'sim: !!python/object/apply:os.system ["touch {marker}"]\n'
+    )
+    line = refused(
+        capsys, tmp_path, "eval", ["--checkpoint", tagged], f"the config stored in {tagged}", "plain values"
+    )
+    assert "python/object/apply:os.system" in line
+    refused(capsys, tmp_path, "train", [*TRAIN, "--resume", tagged], f"the config stored in {tagged}")
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize(
+    ("changes", "needles"),
+    [
+        ({"config": None}, ["lacks a valid 'config'", "edited?"]),
+        ({"config": "sim: [1, 2\n"}, ["the config stored in", "line 2: not valid YAML"]),
+        ({"config": "sim:\n  batch_size: 8\n  batch_size: 9\n"}, ["the config stored in", "given twice"]),
+        ({"config": "dynamics:\n  masss: 1\n"}, ["the config stored in", "masss"]),
+        ({"config": "- a list\n"}, ["the config stored in", "a YAML list"]),
+        ({"eye_identity": None}, ["lacks a valid 'eye_identity'"]),
+        ({"n": "42"}, ["lacks a valid 'n'"]),
+    ],
+)
+def test_edited_checkpoint_metadata_is_named(capsys, tmp_path, changes, needles):
+    path = checkpoint(tmp_path / "edited.safetensors", **changes)
+    refused(capsys, tmp_path, "eval", ["--checkpoint", path], path, *needles)  # its config as the base
+    with_config = [*SMALL, "--eval.controllers", "[checkpoint]", "--checkpoint", path]
+    refused(capsys, tmp_path, "eval", with_config, path, *needles)
+
+
+@pytest.mark.parametrize(
+    "metadata",
+    [{"format": FORMAT}, {"format": FORMAT, "meta": "{not json"}, {"format": FORMAT, "meta": "[1]"}],
+)
+def test_checkpoint_metadata_that_is_not_ours_is_named(capsys, tmp_path, metadata):
+    path = tmp_path / "foreign.safetensors"
+    save_file({"A": torch.zeros(3)}, str(path), metadata=metadata)
+    refused(capsys, tmp_path, "eval", ["--checkpoint", str(path)], str(path), "'meta'", "edited?")
+    refused(capsys, tmp_path, "train", [*TRAIN, "--resume", str(path)], str(path), "'meta'")
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (
+            ["--bootstrap.torque_std", "8e-12"],
+            ["defines the learned statistics", "bootstrap.torque_std (4e-12 in the checkpoint, 8e-12 now)"],
+        ),
+        (
+            ["--world.name", "house", "--bootstrap.normalization", "none"],
+            ["world.name ('forest' in the checkpoint, 'house' now)", "bootstrap.normalization"],
+        ),
+        (["--eye.subdivisions", "2"], ["eye.subdivisions (1 in the checkpoint, 2 now)"]),
+        (["--run.seed", "5"], ["run.seed (0 in the checkpoint, 5 now)"]),
+        (
+            ["--bootstrap.episodes", "64"],
+            [
+                "bootstrap.episodes (16 in the checkpoint, 64 now) differs",
+                '--allow_changes "[bootstrap.episodes]"',
+            ],
+        ),
+        (
+            ["--allow_changes", "[world.name]"],
+            ["--allow_changes world.name: not a key that may change on resume"],
+        ),
+    ],
+)
+def test_resume_refuses_another_experiment_naming_each_key(capsys, tmp_path, args, needles):
+    path = checkpoint(tmp_path / "checkpoint.safetensors")
+    refused(capsys, tmp_path, "train", [*TRAIN, *args, "--resume", path], *needles)
+
+
+def test_resume_against_another_config_is_refused_in_python_too(tmp_path):
+    from hebbvision.programs.train import train
+
+    path = checkpoint(tmp_path / "run" / "checkpoint.safetensors")
+    cfg = load_config(SMOKE, [*TRAIN[2:], "--control.k_p", "2"])
+    with pytest.raises(ConfigError, match=r"control\.k_p \(1\.0 in the checkpoint, 2\.0 now\)"):
+        train(cfg, resume=path, progress=False)
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == ["checkpoint.safetensors"]
+
+
+def test_allow_changes_needs_resume(capsys, tmp_path):
+    refused(
+        capsys,
+        tmp_path,
+        "train",
+        [*TRAIN, "--allow_changes", "[bootstrap.episodes]"],
+        "applies to --resume only",
+    )

@@ -10,7 +10,7 @@ import torch
 from scipy.spatial import Delaunay
 
 from hebbvision import eye_operators as ops
-from hebbvision.eye import available_eyes, get_eye
+from hebbvision.eye import EyeError, available_eyes, get_eye
 
 A = torch.tensor([0.3, -0.7, 0.5], dtype=torch.float64)
 
@@ -221,5 +221,5 @@ def test_pinhole_geometry_and_operators():
 def test_duplicate_directions_are_rejected(tmp_path):
     path = tmp_path / "dup.csv"
     path.write_text("1,0,0\n0,1,0\n0,0,1\n-1,0,0\n0,-1,0\n2,0,0\n")
-    with pytest.raises(ValueError, match="rows 0 and 5"):
+    with pytest.raises(EyeError, match="lines 1 and 6 are the same direction: remove one"):
         get_eye("csv", path=path)

@@ -1,68 +1,84 @@
 """The console entry points: ``hebbvision-train``, ``-eval``, ``-view``, ``-compare``, ``-table`` and
 ``-contrast`` (also ``./train`` and ``./eval``).
 
-Each runs its program's ``main`` and turns an error the user can fix (a bad config value, a checkpoint
-or mesh that does not load, an impossible evaluation) into one line ``PROG: error: ...`` and exit status
-2, Ctrl-C into status 130, without a traceback unless ``--debug`` is given or ``HEBBVISION_DEBUG=1``.
+Each runs its program's ``main`` and turns an error the user can fix (a bad config value, a checkpoint,
+eye file or mesh that does not load, a run directory that cannot be used, an impossible evaluation) into
+one line ``PROG: error: ...`` and exit status 2, a file-system error into one line and status 1, Ctrl-C
+into status 130, without a traceback unless ``--debug`` is given or ``HEBBVISION_DEBUG=1``. Nothing heavy
+is imported before the handlers are in place.
 """
 
 from __future__ import annotations
 
+import importlib
 import os
 import sys
-from collections.abc import Callable
-
-from ..checkpoint import CheckpointError
-from ..config import ConfigError
-from ..evaluation import EvalSetupError
-from ..rundir import RunDirError
-from ..scenes import WorldLoadError
-from . import compare, contrast, evaluate, table, train, view
 
 __all__ = ["compare_main", "contrast_main", "eval_main", "table_main", "train_main", "view_main"]
 
-USER_ERRORS = (ConfigError, CheckpointError, EvalSetupError, RunDirError, WorldLoadError, table.TableError)
-"""Errors that mean bad input: reported in one line, exit status 2."""
+
+def user_errors() -> tuple[type[Exception], ...]:
+    """Errors that mean bad input: reported in one line, exit status 2."""
+    from ..checkpoint import CheckpointError
+    from ..config import ConfigError
+    from ..evaluation import EvalSetupError
+    from ..eye import EyeError
+    from ..rundir import RunDirError
+    from ..scenes import WorldLoadError
+    from ..simulator import NoFreePoseError
+    from .table import TableError
+
+    return (ConfigError, CheckpointError, EvalSetupError, EyeError, NoFreePoseError, RunDirError,
+            WorldLoadError, TableError)  # fmt: skip
 
 
-def run_program(prog: str, main: Callable[[list[str]], int], argv: list[str] | None) -> int:
-    """``main(argv)`` with the error reporting of the module docstring."""
+def run_program(prog: str, module: str, argv: list[str] | None) -> int:
+    """``hebbvision.programs.<module>.main(argv)`` with the error reporting of the module docstring. The
+    program is imported here, inside the handlers: its imports take seconds, and a Ctrl-C meanwhile is
+    an interruption like any other (exit 130, no traceback)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv or os.environ.get("HEBBVISION_DEBUG", "") not in ("", "0")
     argv = [a for a in argv if a != "--debug"]
+    handled: tuple[type[Exception], ...] = ()
     try:
-        return main(argv)
-    except USER_ERRORS as err:
-        if debug:
-            raise
-        print(f"{prog}: error: {err}", file=sys.stderr)
-        return 2
+        handled = user_errors()
+        return importlib.import_module(f"{__package__}.{module}").main(argv)
     except KeyboardInterrupt:
         if debug:
             raise
         print(f"\n{prog}: interrupted", file=sys.stderr)
         return 130
+    except Exception as err:
+        if debug or not isinstance(err, (*handled, OSError)):
+            raise
+        if isinstance(err, OSError) and not isinstance(err, handled):
+            # the file system, not the input: a full disk, a file that vanished, a permission
+            where = f"{err.filename}: " if err.filename else ""
+            print(f"{prog}: error: {where}{err.strerror or err} (--debug shows where)", file=sys.stderr)
+            return 1
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return 2
 
 
 def train_main(argv: list[str] | None = None) -> int:
-    return run_program("hebbvision-train", train.main, argv)
+    return run_program("hebbvision-train", "train", argv)
 
 
 def eval_main(argv: list[str] | None = None) -> int:
-    return run_program("hebbvision-eval", evaluate.main, argv)
+    return run_program("hebbvision-eval", "evaluate", argv)
 
 
 def view_main(argv: list[str] | None = None) -> int:
-    return run_program("hebbvision-view", view.main, argv)
+    return run_program("hebbvision-view", "view", argv)
 
 
 def compare_main(argv: list[str] | None = None) -> int:
-    return run_program("hebbvision-compare", compare.main, argv)
+    return run_program("hebbvision-compare", "compare", argv)
 
 
 def table_main(argv: list[str] | None = None) -> int:
-    return run_program("hebbvision-table", table.main, argv)
+    return run_program("hebbvision-table", "table", argv)
 
 
 def contrast_main(argv: list[str] | None = None) -> int:
-    return run_program("hebbvision-contrast", contrast.main, argv)
+    return run_program("hebbvision-contrast", "contrast", argv)

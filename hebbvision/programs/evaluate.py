@@ -22,7 +22,7 @@ import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
-from ..checkpoint import load_checkpoint
+from ..checkpoint import checkpoint_config, read_meta
 from ..config import Config, with_subrays
 from ..evaluation import build_controllers, check_goal, evaluation_summary, plan_runs, run_item
 from ..evaluation.figures import convergent_figure, roa_figure
@@ -175,7 +175,8 @@ def _checkpoint_base(argv: list[str], tmpdir: str) -> list[str]:
     checkpoints = _option_values(argv, "--checkpoint")
     if not checkpoints or _option_values(argv, "--config") or "-h" in argv or "--help" in argv:
         return argv
-    _, meta = load_checkpoint(checkpoints[0])
+    meta = read_meta(checkpoints[0])
+    checkpoint_config(checkpoints[0], meta)  # an unusable stored config: an error naming the checkpoint
     path = Path(tmpdir) / "checkpoint_config.yaml"
     path.write_text(meta["config"])
     return ["--config", str(path), *argv]

@@ -14,13 +14,14 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import torch
 from tqdm import tqdm
 
-from ..checkpoint import CheckpointError, library_versions, load_checkpoint, save_checkpoint
-from ..config import Config, config_yaml, with_subrays
+from ..checkpoint import CheckpointError, library_versions, load_checkpoint, require_meta, save_checkpoint
+from ..config import Config, ConfigError, config_yaml, with_subrays
 from ..learning import HeldOut, Learner, Snapshot, known_geometry_cosines, make_learner
 from ..rundir import (
     RunDir,
@@ -34,6 +35,7 @@ from ..rundir import (
 from ..simulator import Simulator
 from ..tb import receptive_field_images
 from .options import parse_program
+from .resume import check_resume
 
 __all__ = ["CHECKPOINT", "OUTPUTS", "PROG", "TrainOptions", "main", "resume_from", "save_learner_checkpoint",
            "train"]  # fmt: skip
@@ -56,6 +58,9 @@ class TrainOptions:
     """Continue from this checkpoint.safetensors (its running sums continue exactly)."""
     overwrite: bool = False
     """Replace the earlier training run in --out (its files are removed once this run has started)."""
+    allow_changes: list[str] = field(default_factory=list)
+    """With --resume: config keys that may differ from the checkpoint's, e.g. "[bootstrap.episodes]" to
+    train on for longer (only keys that do not define what is learned; see README)."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -104,10 +109,16 @@ def resume_from(path: Path, learner: Learner) -> float:
         raise CheckpointError(
             f"{path} was learned with another eye map ({meta.get('eye_name')}); resume with its config"
         )
+    require_meta(path, meta, {"next_batch": int, "episodes": int, "seconds": (int, float)})
     try:
         learner.load_state(tensors, meta)
     except CheckpointError as err:
         raise CheckpointError(f"{path}: {err}") from None
+    except (KeyError, ValueError, RuntimeError) as err:  # a tensor or entry missing, or of another shape
+        raise CheckpointError(
+            f"{path}: cannot be resumed ({type(err).__name__}: {err}); it was edited or written by another "
+            "version: resume from an unedited checkpoint, or start a new run"
+        ) from None
     return float(meta["seconds"])
 
 
@@ -144,14 +155,21 @@ def train(
     resume: str | os.PathLike | None = None,
     progress: bool = True,
     overwrite: bool = False,
+    allow_changes: list[str] | tuple[str, ...] = (),
 ) -> dict:
     """Learn A and B with ``bootstrap.method``; writes DIR/checkpoint.safetensors, DIR/summary.json,
     DIR/config.yaml, DIR/tb (rank 0) and returns the summary ({} on other ranks).
 
     ``out``: the run directory (see ``hebbvision.rundir.RunDir``; None: a fresh runs/train-N, or with
     ``resume`` the checkpoint's directory, where the run continues); ``overwrite`` replaces an earlier
-    training run there. RunDirError / CheckpointError before any work if either cannot be used.
+    training run there. ``resume`` is refused when ``cfg`` differs from the checkpoint's config in what
+    defines the learned statistics, or in the keys that may change only when named in ``allow_changes``
+    (``hebbvision.programs.resume``). RunDirError / CheckpointError / ConfigError before any work.
     """
+    if resume is not None:
+        check_resume(resume, cfg, allow_changes)
+    elif allow_changes:
+        raise ConfigError(f"--allow_changes {list(allow_changes)} applies to --resume only: drop it")
     if out is None and resume is not None:
         out = Path(resume).parent
     continuing = resume is not None and _same_directory(Path(resume).parent, out)
@@ -161,6 +179,9 @@ def train(
             learner = make_learner(cfg, sim, rank, world_size)
             heldout = HeldOut.sample(sim, cfg.bootstrap.heldout_states, cfg.run.seed)  # main world, first
             seconds_before = resume_from(Path(resume), learner) if resume else 0.0
+            # episodes start at random free poses: a world without room for them (sim.clearance too
+            # large) fails here, before the run starts, not in its first batch
+            sim.random_free_poses(min(8, cfg.sim.batch_size), torch.Generator().manual_seed(cfg.run.seed))
             run.start(cfg)  # only now: a run that fails to set up leaves the directory as it was
             writer = open_writer(run / "tb", cfg, sim.eye, sim.goal().y) if rank == 0 else None
             return _train_loop(learner, heldout, run.path, writer, rank, world_size, seconds_before, progress)
@@ -240,7 +261,12 @@ def main(argv: list[str] | None = None) -> int:
     """Bootstrap the control tensors (Algorithm 1) in a simulated world; see README."""
     cfg, options = parse_program(argv, PROG, main.__doc__, extra=TrainOptions)
     summary = train(
-        cfg, options["out"], options["resume"], progress=options["progress"], overwrite=options["overwrite"]
+        cfg,
+        options["out"],
+        options["resume"],
+        progress=options["progress"],
+        overwrite=options["overwrite"],
+        allow_changes=options["allow_changes"],
     )
     if summary:
         print(json.dumps(summary, indent=2))

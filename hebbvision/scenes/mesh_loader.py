@@ -17,9 +17,12 @@ import trimesh
 
 from .world import World
 
-__all__ = ["NoLuminanceError", "WorldLoadError", "load_world", "luma"]
+__all__ = ["RENDER_RESOLUTION_M", "NoLuminanceError", "WorldLoadError", "load_world", "luma"]
 
 _LUMA = np.array([0.2126, 0.7152, 0.0722])  # ITU-R BT.709
+RENDER_RESOLUTION_M = 1e-3
+"""The coarsest float32 spacing of vertex coordinates accepted, m: the ray casters hold the mesh in
+float32, which resolves 1 mm only within 16,384 m of the origin (a fly moves ~2 mm per 10 ms step)."""
 
 
 class WorldLoadError(ValueError):
@@ -113,6 +116,27 @@ def _read_scene(path: Path) -> trimesh.Scene:
     return scene
 
 
+def _check_coordinates(path: Path, pieces: list[tuple[str, _Piece]]) -> None:
+    """WorldLoadError for non-finite vertices (they would render as sky and make the goal image NaN) and
+    for coordinates too far from the origin for the renderer's float32 (the same, from rounding)."""
+    for name, piece in pieces:
+        bad = ~np.isfinite(piece.vertices).all(axis=1)
+        if bad.any():
+            raise WorldLoadError(
+                f"{path}: geometry {name!r} has {int(bad.sum())} vertices with NaN or infinite coordinates "
+                f"(the first is vertex {int(np.argmax(bad))}): fix or remove them in the file"
+            )
+    reach = max(float(np.abs(piece.vertices).max()) for _, piece in pieces)
+    spacing = float(np.spacing(np.float32(reach)))
+    if spacing > RENDER_RESOLUTION_M:
+        raise WorldLoadError(
+            f"{path}: vertex coordinates reach {reach:.3g} m from the origin, where the renderer's float32 "
+            f"resolves only {spacing:.3g} m (1 mm needs |x| < 16384 m): recentre the mesh near the origin, "
+            "e.g. trimesh: mesh.apply_translation(-mesh.bounds.mean(axis=0)), and give goal positions in "
+            "the recentred frame"
+        )
+
+
 def _resolve_luminance(path: Path, pieces: list[tuple[str, _Piece]], default: float | None) -> None:
     """Fill in pieces without colour with ``default``, or explain how to, and warn about flat worlds."""
     bare = [name for name, piece in pieces if piece.luminance is None]
@@ -170,12 +194,14 @@ def load_world(
       box extent (the central half of the box when the goal is the centre).
     default_luminance: uniform luminance for geometries without colours or texture (e.g. a bare STL);
       without it such a file raises NoLuminanceError.
-    Raises WorldLoadError (a ValueError) for a missing, unreadable or empty file.
+    Raises WorldLoadError (a ValueError) for a missing, unreadable or empty file, non-finite vertices and
+    coordinates too far from the origin for float32 rendering (``RENDER_RESOLUTION_M``).
     """
     path = Path(path)
     pieces = _pieces(_read_scene(path))
     if not pieces:
         raise WorldLoadError(f"{path}: loaded, but contains no triangles (only points, lines or nothing)")
+    _check_coordinates(path, pieces)
     _resolve_luminance(path, pieces, default_luminance)
     arrays = _assemble([p for _, p in pieces])
     vertices = arrays["vertices"]
