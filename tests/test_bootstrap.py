@@ -250,14 +250,23 @@ def test_ctrl_c_keeps_a_usable_checkpoint(tmp_path):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # a shell's background jobs inherit SIGINT ignored; the program would then (rightly) ignore it
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.monotonic() + 300
     while not list((out / "tb").glob("events.out.tfevents.*")) and time.monotonic() < deadline:
         time.sleep(0.5)  # set-up done: the TensorBoard writer opens just before the first batch
     time.sleep(3)
     proc.send_signal(signal.SIGINT)
+    seen = []
+    while not seen or "interrupted after" not in seen[-1]:
+        seen.append(proc.stderr.readline())
+        assert seen[-1], "".join(seen)  # the program ended without saying it was interrupted
+    proc.send_signal(signal.SIGINT)  # impatient: again, while the final checkpoint is being written
     _stdout, stderr = proc.communicate(timeout=300)
+    stderr = "".join(seen) + stderr
     assert proc.returncode == 130, stderr[-3000:]
+    assert "Traceback" not in stderr and "Ctrl-C is held back" in stderr, stderr[-3000:]
     _tensors, meta = load_checkpoint(out / "checkpoint.safetensors")
     assert meta["interrupted"] and meta["episodes"] > 0
     assert json.loads((out / "summary.json").read_text())["interrupted"] is True

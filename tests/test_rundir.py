@@ -4,6 +4,7 @@ files of a killed writer, atomic checkpoints under SIGKILL, and resume against a
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -157,6 +158,34 @@ def test_out_that_cannot_be_a_directory_is_refused(tmp_path, monkeypatch, capsys
     assert list(readonly.iterdir()) == []
 
 
+def test_resume_continues_the_run_in_its_own_directory(finished_run, tmp_path, capsys):
+    out, seed = finished_run
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    ckpt = str(run / "checkpoint.safetensors")
+    longer = [*TINY, "--run.seed", str(seed), "--bootstrap.episodes", "24", "--resume", ckpt]
+    before = files(run)
+    assert train_main(longer) == 2  # more episodes change the plan: only when asked for
+    err = capsys.readouterr().err
+    one_line_error(err, "bootstrap.episodes (16 in the checkpoint, 24 now)", "--allow_changes")
+    longer += ["--allow_changes", "[bootstrap.episodes]"]
+    assert train_main([*longer, "--overwrite"]) == 2  # would delete what it continues
+    one_line_error(capsys.readouterr().err, "--overwrite would delete the run", "drop --overwrite")
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "summary.json").write_text("{}")
+    assert train_main([*longer, "--out", str(other)]) == 2
+    one_line_error(capsys.readouterr().err, f"{other} holds an earlier hebbvision run (summary.json)")
+    assert files(run) == before
+    assert train_main(longer) == 0  # no --out: the checkpoint's directory
+    capsys.readouterr()
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["episodes"] == 40 and summary["checkpoint"] == ckpt
+    assert "episodes: 24" in (run / "config.yaml").read_text()
+    assert len(json.loads((run / "run.json").read_text())["resumed"]) == 1
+    assert len(list((run / "tb").glob("events.out.tfevents.*"))) == 2  # the same run's curves, continued
+
+
 KILLED_WRITER = """
 import sys, time
 import torch
@@ -192,3 +221,64 @@ def test_sigkill_mid_checkpoint_keeps_the_old_one_and_the_next_start_cleans_up(t
     with RunDir.claim(tmp_path, "hebbvision-train", continuing=True):
         assert not stale.exists() and path.read_bytes() == old
     assert "removed 1 temporary file(s) (1.0 MB) that a killed run left" in capsys.readouterr().err
+
+
+# ---- Ctrl-C: during the imports, during the set-up, twice ------------------------------------------
+def interruptible():
+    """Run the child with SIGINT at its default: a shell's background jobs inherit it ignored, and
+    Python then never raises KeyboardInterrupt (the programs keep an ignored SIGINT ignored, as nohup
+    wants)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def ctrl_c(proc) -> None:
+    """What a terminal's Ctrl-C does: SIGINT to the whole process group (workers included)."""
+    os.killpg(proc.pid, signal.SIGINT)
+
+
+@pytest.mark.parametrize("when", ["imports", "set-up"])
+def test_ctrl_c_before_the_run_starts_exits_130_and_leaves_nothing(tmp_path, when):
+    out = tmp_path / "run"
+    # the parallel renderer's worker processes get the Ctrl-C too
+    args = [*TINY, "--render.backend", "embree-mp", "--render.workers", "1", "--out", str(out)]
+    proc = program("train.py", args, preexec_fn=interruptible, start_new_session=True)
+    deadline = time.monotonic() + 300
+    if when == "imports":
+        time.sleep(1.0)  # the programs' imports take seconds
+    else:
+        while not (out / LOCK_FILE).exists():  # claimed: the world, renderer and learner are next
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+    ctrl_c(proc)
+    assert proc.wait(timeout=300) == 130
+    err = proc.stderr.read()
+    assert "Traceback" not in err and "hebbvision-train: interrupted" in err, err
+    assert not out.exists()
+
+
+def test_a_second_ctrl_c_waits_for_the_checkpoint_and_summary(tmp_path, monkeypatch):
+    """Deterministically: Ctrl-C in the second batch, and again while the final checkpoint is written."""
+    import hebbvision.programs.train as program_module
+    from hebbvision.config import load_config
+    from hebbvision.learning import Bootstrapper
+
+    learn, save = Bootstrapper.learn, program_module.save_learner_checkpoint
+
+    def interrupted(self, j, batch):
+        if j == 1:
+            raise KeyboardInterrupt
+        return learn(self, j, batch)
+
+    def interrupted_again(path, learner, snap, seconds, extra):
+        os.kill(os.getpid(), signal.SIGINT)  # arrives while the checkpoint is being written
+        return save(path, learner, snap, seconds, extra)
+
+    monkeypatch.setattr(Bootstrapper, "learn", interrupted)
+    monkeypatch.setattr(program_module, "save_learner_checkpoint", interrupted_again)
+    cfg = load_config(SMOKE, TINY[2:-2])
+    with pytest.raises(KeyboardInterrupt):  # raised only once everything is written: the CLI exits 130
+        program_module.train(cfg, tmp_path / "run", progress=False)
+    _, meta = load_checkpoint(tmp_path / "run" / "checkpoint.safetensors")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert meta["interrupted"] and meta["next_batch"] == 1
+    assert summary["interrupted"] and summary["episodes"] == 8

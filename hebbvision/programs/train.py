@@ -42,6 +42,7 @@ __all__ = ["CHECKPOINT", "OUTPUTS", "PROG", "TrainOptions", "main", "resume_from
 
 PROG = "hebbvision-train"
 CHECKPOINT = "checkpoint.safetensors"
+HELD_BACK = "finishing the checkpoint and summary.json first; Ctrl-C is held back"
 OUTPUTS = (CHECKPOINT, "summary.json", "config.yaml", "run.json", "tb")
 """What a training run writes in its directory."""
 
@@ -200,43 +201,54 @@ def _train_loop(learner: Learner, heldout, out: Path, writer, rank, world_size, 
     start, previous, logs, interrupted = time.perf_counter(), None, {}, False
     episodes_before = learner.episodes_done
     bar = tqdm(total=len(batches), unit="batch", disable=not progress or rank != 0, desc=learner.name)
-    try:
-        for done, j in enumerate(batches, 1):
-            batch_logs = learner.learn(j, learner.fly(j))
-            logs.update(batch_logs)  # the latest value of every tag (model: M and N batches alternate)
-            rate = (learner.episodes_done - episodes_before) / max(time.perf_counter() - start, 1e-9)
-            bar.update(1)
-            main_loss = next((f"{v:.4g}" for k, v in batch_logs.items() if k.startswith("loss/")), None)
-            bar.set_postfix(episodes_per_s=f"{rate:.1f}", **({"loss": main_loss} if main_loss else {}))
-            if writer is not None:
-                for tag, value in batch_logs.items():  # training scalars every batch: cheap
-                    writer.add_scalar(tag, value, learner.next_batch)
-            log_now, save_now = done % b.log_every == 0, done % b.checkpoint_every == 0
-            if done <= common and (log_now or save_now):
-                snap = learner.snapshot()
-                if log_now:
-                    _log(writer, learner, snap, heldout, learner.next_batch, previous)
-                    previous = {k: snap.tensors[k] for k in ("A", "B")}
-                    if writer is not None:
-                        writer.add_scalar("perf/episodes_per_second", rate, learner.next_batch)
-                if save_now and rank == 0:
-                    seconds = seconds_before + time.perf_counter() - start
-                    save_learner_checkpoint(out / CHECKPOINT, learner, snap, seconds, {})
-    except KeyboardInterrupt:
-        interrupted = True
-        print(
-            f"\ninterrupted after {learner.episodes_done} episodes: writing a checkpoint "
-            "(resume with --resume)"
-        )
-    finally:
-        bar.close()
-    seconds = seconds_before + time.perf_counter() - start
+    # the first Ctrl-C stops the batches; a later one waits until the checkpoint, summary.json and
+    # TensorBoard are written (the handler switches, so none falls in between)
+    with deferred_interrupts(HELD_BACK, first_stops=True) as guard:
+        try:
+            for done, j in enumerate(batches, 1):
+                batch_logs = learner.learn(j, learner.fly(j))
+                logs.update(batch_logs)  # the latest value of every tag (model: M and N batches alternate)
+                rate = (learner.episodes_done - episodes_before) / max(time.perf_counter() - start, 1e-9)
+                bar.update(1)
+                main_loss = next((f"{v:.4g}" for k, v in batch_logs.items() if k.startswith("loss/")), None)
+                bar.set_postfix(episodes_per_s=f"{rate:.1f}", **({"loss": main_loss} if main_loss else {}))
+                if writer is not None:
+                    for tag, value in batch_logs.items():  # training scalars every batch: cheap
+                        writer.add_scalar(tag, value, learner.next_batch)
+                log_now, save_now = done % b.log_every == 0, done % b.checkpoint_every == 0
+                if done <= common and (log_now or save_now):
+                    snap = learner.snapshot()
+                    if log_now:
+                        _log(writer, learner, snap, heldout, learner.next_batch, previous)
+                        previous = {k: snap.tensors[k] for k in ("A", "B")}
+                        if writer is not None:
+                            writer.add_scalar("perf/episodes_per_second", rate, learner.next_batch)
+                    if save_now and rank == 0:
+                        seconds = seconds_before + time.perf_counter() - start
+                        save_learner_checkpoint(out / CHECKPOINT, learner, snap, seconds, {})
+        except KeyboardInterrupt:
+            interrupted = True
+            guard.hold()  # also when the KeyboardInterrupt came from elsewhere than this guard
+            print(
+                f"\ninterrupted after {learner.episodes_done} episodes: writing a checkpoint "
+                "(resume with --resume)",
+                file=sys.stderr,
+                flush=True,
+            )
+        finally:
+            bar.close()
+        seconds = seconds_before + time.perf_counter() - start
+        return _finish(learner, heldout, out, writer, rank, world_size, seconds, previous, logs, interrupted)
+
+
+def _finish(learner, heldout, out: Path, writer, rank, world_size, seconds, previous, logs, interrupted):
+    """The final checkpoint (first: it is what a run must not lose), held-out scalars and summary.json."""
     snap = learner.snapshot()
     episodes = sum_over_ranks(learner.episodes_done)
     if rank != 0:
         return {}
-    scalars = _log(writer, learner, snap, heldout, learner.next_batch, previous, logs)
     save_learner_checkpoint(out / CHECKPOINT, learner, snap, seconds, {"interrupted": interrupted})
+    scalars = _log(writer, learner, snap, heldout, learner.next_batch, previous, logs)
     summary = {
         "episodes": episodes,
         "seconds": round(seconds, 3),
