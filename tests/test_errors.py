@@ -15,6 +15,7 @@ from safetensors.torch import save_file
 from hebbvision.checkpoint import FORMAT, save_checkpoint
 from hebbvision.config import ConfigError, config_yaml, load_config
 from hebbvision.programs.cli import eval_main, train_main, view_main
+from hebbvision.rundir import LOCK_FILE
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = str(ROOT / "configs" / "smoke.yaml")
@@ -33,12 +34,20 @@ def one_line_error(err: str, *needles: str) -> str:
 
 
 def refused(capsys, tmp_path, name: str, args: list[str], *needles: str) -> str:
-    """Run program ``name`` with ``args`` into tmp_path/out: exit 2, one line, nothing written."""
-    out = tmp_path / "out"
+    """Run program ``name`` with ``args`` and ``--overwrite`` into a directory holding an earlier run of
+    that program: exit 2, one line, and the earlier run's files byte-identical, nothing added (a run
+    that fails before it starts replaces nothing)."""
+    out = tmp_path / "earlier"
+    out.mkdir(exist_ok=True)
+    program = {"train": "hebbvision-train", "eval": "hebbvision-eval", "view": "hebbvision-view"}[name]
+    for file, text in (("run.json", f'{{"program": "{program}"}}'), ("config.yaml", "sim: {}\n"),
+                       ("summary.json", '{"earlier": true}')):  # fmt: skip
+        (out / file).write_text(text)
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.name != LOCK_FILE}
     quiet = [] if name == "view" else ["--progress", "false"]
-    assert MAINS[name]([*args, *quiet, "--out", str(out)]) == 2
+    assert MAINS[name]([*args, *quiet, "--out", str(out), "--overwrite"]) == 2
     line = one_line_error(capsys.readouterr().err, *needles)
-    assert not out.exists(), sorted(out.rglob("*"))
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.name != LOCK_FILE} == before
     return line
 
 
@@ -139,9 +148,11 @@ def test_bad_eye_files_name_file_line_and_fix(capsys, tmp_path, name):
     refused(capsys, tmp_path, "view", ["--eye.name", kind, "--eye.path", str(path)], str(path), *needles)
 
 
-def test_a_missing_eye_file_is_named(capsys, tmp_path):
+@pytest.mark.parametrize("name", ["train", "eval", "view"])
+def test_a_missing_eye_file_is_named(capsys, tmp_path, name):
     missing = str(tmp_path / "none.csv")
-    refused(capsys, tmp_path, "view", ["--eye.name", "csv", "--eye.path", missing], missing, "check eye.path")
+    eye = ["--eye.name", "csv", "--eye.path", missing]
+    refused(capsys, tmp_path, name, ["--config", SMOKE, *eye], missing, "check eye.path")
 
 
 MESHES = {
