@@ -1,11 +1,10 @@
 """Every wrong input a message: exit status 2 and one line ``PROG: error: ...`` naming the key or file and
-the fix, no traceback (unless --debug), nothing written. The programs' entry points (``train_main`` ...:
-what the console scripts and ./train call) are run in this process where nothing but their output
-matters, through subprocess where the process itself does (the exit status, --debug)."""
+the fix, no traceback (unless --debug), and an earlier run in --out byte-identical. The programs' entry
+points (``train_main`` ...: what the console scripts and ./train call) run in this process: what is
+checked is their output and files; test_rundir.py runs the programs through subprocess where the
+process itself matters (exit statuses, two runs at once, signals, SIGKILL)."""
 
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -117,13 +116,17 @@ def test_python_tags_in_a_config_never_run(capsys, tmp_path, yaml_file):
     assert not marker.exists()
 
 
-def test_debug_shows_the_traceback_and_the_exit_status_is_real(tmp_path):
-    args = [sys.executable, "train.py", *SMALL, "--control.k_p", ".inf", "--out", str(tmp_path / "o")]
-    plain = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert plain.returncode == 2
-    one_line_error(plain.stderr, "hebbvision-train: error: control.k_p = inf")
-    debug = subprocess.run([*args, "--debug"], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert debug.returncode != 0 and "Traceback" in debug.stderr and "ConfigError" in debug.stderr
+def test_debug_or_the_environment_variable_shows_the_traceback(capsys, tmp_path, monkeypatch):
+    """(The real exit statuses, 2 and 130, are those of the subprocess runs in test_rundir.py.)"""
+    args = [*SMALL, "--control.k_p", ".inf", "--out", str(tmp_path / "o")]
+    with pytest.raises(ConfigError, match=r"control\.k_p = inf"):
+        train_main([*args, "--debug"])
+    monkeypatch.setenv("HEBBVISION_DEBUG", "1")
+    with pytest.raises(ConfigError):
+        train_main(args)
+    monkeypatch.setenv("HEBBVISION_DEBUG", "0")
+    assert train_main(args) == 2
+    one_line_error(capsys.readouterr().err, "hebbvision-train: error: control.k_p = inf")
 
 
 # ---- eye files, meshes, worlds without room -------------------------------------------------------
