@@ -11,8 +11,9 @@ for world in forest house; do
   "$bin/hebbvision-train" --config "configs/$world.yaml" --progress false --out "$runs/$world"
   # the same sums, other tensors (no episode is flown again: the run is complete)
   "$bin/hebbvision-train" --config "configs/$world.yaml" --bootstrap.remark3 true --progress false \
-    --resume "$runs/$world/checkpoint.safetensors" --out "$runs/$world-remark3"
+    --allow_changes "[bootstrap.remark3]" --resume "$runs/$world/checkpoint.safetensors" --out "$runs/$world-remark3"
   "$bin/hebbvision-train" --config "configs/$world.yaml" --bootstrap.normalization inverse-covariance \
-    --bootstrap.locality null --progress false --resume "$runs/$world/checkpoint.safetensors" --out "$runs/$world-dense"
+    --bootstrap.locality null --allow_changes "[bootstrap.normalization, bootstrap.locality]" --progress false \
+    --resume "$runs/$world/checkpoint.safetensors" --out "$runs/$world-dense"
   "$bin/hebbvision-train" --config configs/backprop.yaml --world.name "$world" --progress false --out "$runs/backprop-$world"
 done

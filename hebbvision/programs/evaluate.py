@@ -23,8 +23,8 @@ import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
-from ..checkpoint import load_checkpoint
-from ..config import Config, parse_args, save_config, with_subrays
+from ..checkpoint import checkpoint_config, read_meta
+from ..config import Config, with_subrays
 from ..evaluation import (
     build_controllers,
     check_goal,
@@ -38,28 +38,34 @@ from ..evaluation.certificate import probe
 from ..evaluation.figures import certificate_figure, convergent_figure, roa_figure
 from ..evaluation.table import basin_extent, level_table, markdown_table
 from ..eye import eye_from_config
-from ..rundir import atomic_write_text, distributed, gather_objects, open_writer, write_json
+from ..rundir import RunDir, atomic_write_text, claimed, distributed, gather_objects, open_writer, write_json
 from ..scenes import world_from_config
 from ..simulator import Simulator
 from ..tb import figure_image
+from .options import parse_program
 
-__all__ = ["EvalOptions", "evaluate", "main"]
+__all__ = ["OUTPUTS", "EvalOptions", "evaluate", "main"]
 
 PROG = "hebbvision-eval"
+OUTPUTS = ("summary.json", "results.md", "config.yaml", "run.json", "figures", "tb")
+"""What an evaluation writes in its directory."""
 
 
 @dataclass
 class EvalOptions:
     """Options of hebbvision-eval besides the config."""
 
-    out: str = "runs/latest"
-    """Output directory (created): summary.json, results.md, config.yaml, figures/, tb/."""
+    out: str | None = None
+    """Output directory: summary.json, results.md, config.yaml, run.json, figures/, tb/. Default: a fresh
+    runs/eval-N. A directory that holds another run is refused unless --overwrite (never a training
+    run's directory: evaluate into e.g. runs/forest/eval)."""
+    overwrite: bool = False
+    """Replace the earlier evaluation in --out (its files are removed once this one has started)."""
     progress: bool = True
     """Show a progress bar."""
 
 
-def _add_options(parser) -> None:
-    parser.add_class_arguments(EvalOptions, None, instantiate=False)
+def _add_checkpoint_option(parser) -> None:
     parser.add_argument(
         "--checkpoint",
         action="append",
@@ -70,18 +76,31 @@ def _add_options(parser) -> None:
     )
 
 
-def evaluate(cfg: Config, out: str | os.PathLike, checkpoints=(), progress: bool = True) -> dict:
+def evaluate(
+    cfg: Config,
+    out: str | os.PathLike | RunDir | None,
+    checkpoints=(),
+    progress: bool = True,
+    overwrite: bool = False,
+) -> dict:
     """Evaluate ``cfg.eval.controllers`` (with the ``checkpoints`` for ``checkpoint``) in ``cfg``'s world;
     writes DIR/summary.json, DIR/results.md, DIR/figures, DIR/tb on rank 0 and returns the summary ({} on
     other ranks).
 
-    Raises EvalSetupError / CheckpointError before any simulation if the setup is wrong.
+    ``out``: the run directory (``hebbvision.rundir.RunDir``; None: a fresh runs/eval-N); ``overwrite``
+    replaces an earlier evaluation there. Raises RunDirError / EvalSetupError / CheckpointError before any
+    simulation if the setup is wrong.
     """
+    with claimed(out, PROG, OUTPUTS, overwrite=overwrite) as run:
+        return _evaluate(cfg, run, checkpoints, progress)
+
+
+def _evaluate(cfg: Config, run: RunDir, checkpoints, progress: bool) -> dict:
     start = time.perf_counter()
     rank, world_size = distributed()
     eye = eye_from_config(cfg.eye)
     controllers = build_controllers(cfg, eye, list(checkpoints))  # fails fast: names, orders, eyes
-    ev, out = cfg.eval, Path(out)
+    ev, out = cfg.eval, run.path
     world = world_from_config(cfg.world, ev.goal_position)
     sim_cfg = with_subrays(cfg, ev.subrays)
     with Simulator(sim_cfg, world=world, eye=eye) as sim:
@@ -97,8 +116,7 @@ def evaluate(cfg: Config, out: str | os.PathLike, checkpoints=(), progress: bool
                 modules, scales = matching.match(
                     controllers, certificates, cfg, cfg.control.k_p, cfg.control.k_d
                 )
-        if rank == 0:
-            save_config(cfg, out / "config.yaml")  # only now: a setup error leaves an existing DIR untouched
+        run.start(cfg)  # only now: a setup error leaves an existing DIR untouched (rank 0 writes)
         fly_all = _Flights(sim, goal, controllers, r0, p0, ev, rank, world_size, progress)
         results = fly_all(modules, "eval")
         sweep = {}
@@ -234,7 +252,8 @@ def _checkpoint_base(argv: list[str], tmpdir: str) -> list[str]:
     checkpoints = _option_values(argv, "--checkpoint")
     if not checkpoints or _option_values(argv, "--config") or "-h" in argv or "--help" in argv:
         return argv
-    _, meta = load_checkpoint(checkpoints[0])
+    meta = read_meta(checkpoints[0])
+    checkpoint_config(checkpoints[0], meta)  # an unusable stored config: an error naming the checkpoint
     path = Path(tmpdir) / "checkpoint_config.yaml"
     path.write_text(meta["config"])
     return ["--config", str(path), *argv]
@@ -256,9 +275,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     with tempfile.TemporaryDirectory() as tmpdir:
         argv = _checkpoint_base(argv, tmpdir)
-        cfg, options = parse_args(argv, PROG, main.__doc__, extra=_add_options)
-    out = Path(options["out"])
-    summary = evaluate(cfg, out, options["checkpoint"] or (), progress=options["progress"])
+        cfg, options = parse_program(argv, PROG, main.__doc__, extra=(EvalOptions, _add_checkpoint_option))
+    with RunDir.claim(options["out"], PROG, OUTPUTS, overwrite=options["overwrite"]) as run:
+        summary = evaluate(cfg, run, options["checkpoint"] or (), progress=options["progress"])
+    out = run.path
     if summary:
         keys = ("overall_success_rate", "median_final_rot_err_deg", "median_final_trans_err_m",
                 "median_settling_time_s")  # fmt: skip

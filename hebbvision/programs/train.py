@@ -14,32 +14,55 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
+import torch
 from tqdm import tqdm
 
-from ..checkpoint import CheckpointError, library_versions, load_checkpoint, save_checkpoint
-from ..config import Config, config_yaml, parse_args, save_config, with_subrays
+from ..checkpoint import CheckpointError, library_versions, load_checkpoint, require_meta, save_checkpoint
+from ..config import Config, ConfigError, config_yaml, with_subrays
 from ..control import law_from_config
 from ..learning import HeldOut, Learner, Snapshot, known_geometry_cosines, make_learner, velocity_cosines
-from ..rundir import deferred_interrupts, distributed, open_writer, sum_over_ranks, write_json
+from ..rundir import (
+    RunDir,
+    claimed,
+    deferred_interrupts,
+    distributed,
+    open_writer,
+    sum_over_ranks,
+    write_json,
+)
 from ..simulator import Simulator
 from ..tb import receptive_field_images
+from .options import parse_program
+from .resume import check_resume
 
-__all__ = ["CHECKPOINT", "TrainOptions", "main", "resume_from", "save_learner_checkpoint", "train"]
+__all__ = ["CHECKPOINT", "OUTPUTS", "PROG", "TrainOptions", "main", "resume_from", "save_learner_checkpoint",
+           "train"]  # fmt: skip
 
+PROG = "hebbvision-train"
 CHECKPOINT = "checkpoint.safetensors"
+HELD_BACK = "finishing the checkpoint and summary.json first; Ctrl-C is held back"
+OUTPUTS = (CHECKPOINT, "summary.json", "config.yaml", "run.json", "tb")
+"""What a training run writes in its directory."""
 
 
 @dataclass
 class TrainOptions:
     """Options of hebbvision-train besides the config."""
 
-    out: str = "runs/latest"
-    """Run directory (created): checkpoint.safetensors, summary.json, config.yaml, tb/."""
+    out: str | None = None
+    """Run directory: checkpoint.safetensors, summary.json, config.yaml, run.json, tb/. Default: a fresh
+    runs/train-N (with --resume: the checkpoint's own directory, where the run continues). A directory
+    that holds another run is refused unless --overwrite."""
     resume: str | None = None
     """Continue from this checkpoint.safetensors (its running sums continue exactly)."""
+    overwrite: bool = False
+    """Replace the earlier training run in --out (its files are removed once this run has started)."""
+    allow_changes: list[str] = field(default_factory=list)
+    """With --resume: config keys that may differ from the checkpoint's, e.g. "[bootstrap.episodes]" to
+    train on for longer (only keys that do not define what is learned; see README)."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -88,10 +111,16 @@ def resume_from(path: Path, learner: Learner) -> float:
         raise CheckpointError(
             f"{path} was learned with another eye map ({meta.get('eye_name')}); resume with its config"
         )
+    require_meta(path, meta, {"next_batch": int, "episodes": int, "seconds": (int, float)})
     try:
         learner.load_state(tensors, meta)
     except CheckpointError as err:
         raise CheckpointError(f"{path}: {err}") from None
+    except (KeyError, ValueError, RuntimeError) as err:  # a tensor or entry missing, or of another shape
+        raise CheckpointError(
+            f"{path}: cannot be resumed ({type(err).__name__}: {err}); it was edited or written by another "
+            "version: resume from an unedited checkpoint, or start a new run"
+        ) from None
     return float(meta["seconds"])
 
 
@@ -145,18 +174,45 @@ def _velocity_summary(scalars: dict, learner: Learner, heldout: dict) -> dict:
 
 
 def train(
-    cfg: Config, out: str | os.PathLike, resume: str | os.PathLike | None = None, progress: bool = True
+    cfg: Config,
+    out: str | os.PathLike | RunDir | None = None,
+    resume: str | os.PathLike | None = None,
+    progress: bool = True,
+    overwrite: bool = False,
+    allow_changes: list[str] | tuple[str, ...] = (),
 ) -> dict:
     """Learn A and B with ``bootstrap.method``; writes DIR/checkpoint.safetensors, DIR/summary.json,
-    DIR/tb (rank 0) and returns the summary ({} on other ranks)."""
-    out = Path(out)
-    rank, world_size = distributed()
-    with Simulator(with_subrays(cfg, cfg.bootstrap.subrays)) as sim:
-        learner = make_learner(cfg, sim, rank, world_size)
-        heldout = HeldOut.sample_sets(sim, cfg.bootstrap.heldout_states, cfg.run.seed)  # main world, first
-        seconds_before = resume_from(Path(resume), learner) if resume else 0.0
-        writer = open_writer(out / "tb", cfg, sim.eye, sim.goal().y) if rank == 0 else None
-        return _train_loop(learner, heldout, out, writer, rank, world_size, seconds_before, progress)
+    DIR/config.yaml, DIR/tb (rank 0) and returns the summary ({} on other ranks).
+
+    ``out``: the run directory (see ``hebbvision.rundir.RunDir``; None: a fresh runs/train-N, or with
+    ``resume`` the checkpoint's directory, where the run continues); ``overwrite`` replaces an earlier
+    training run there. ``resume`` is refused when ``cfg`` differs from the checkpoint's config in what
+    defines the learned statistics, or in the keys that may change only when named in ``allow_changes``
+    (``hebbvision.programs.resume``). RunDirError / CheckpointError / ConfigError before any work.
+    """
+    if resume is not None:
+        check_resume(resume, cfg, allow_changes)
+    elif allow_changes:
+        raise ConfigError(f"--allow_changes {list(allow_changes)} applies to --resume only: drop it")
+    if out is None and resume is not None:
+        out = Path(resume).parent
+    continuing = resume is not None and _same_directory(Path(resume).parent, out)
+    with claimed(out, PROG, OUTPUTS, overwrite=overwrite, continuing=continuing) as run:
+        rank, world_size = distributed()
+        with Simulator(with_subrays(cfg, cfg.bootstrap.subrays)) as sim:
+            learner = make_learner(cfg, sim, rank, world_size)
+            heldout = HeldOut.sample_sets(sim, cfg.bootstrap.heldout_states, cfg.run.seed)  # main world
+            seconds_before = resume_from(Path(resume), learner) if resume else 0.0
+            # episodes start at random free poses: a world without room for them (sim.clearance too
+            # large) fails here, before the run starts, not in its first batch
+            sim.random_free_poses(min(8, cfg.sim.batch_size), torch.Generator().manual_seed(cfg.run.seed))
+            run.start(cfg)  # only now: a run that fails to set up leaves the directory as it was
+            writer = open_writer(run / "tb", cfg, sim.eye, sim.goal().y) if rank == 0 else None
+            return _train_loop(learner, heldout, run.path, writer, rank, world_size, seconds_before, progress)
+
+
+def _same_directory(a: Path, b: str | os.PathLike | None) -> bool:
+    return b is not None and a.resolve() == Path(b).resolve()
 
 
 def _train_loop(learner: Learner, heldout, out: Path, writer, rank, world_size, seconds_before, progress):
@@ -168,43 +224,54 @@ def _train_loop(learner: Learner, heldout, out: Path, writer, rank, world_size, 
     start, previous, logs, interrupted = time.perf_counter(), None, {}, False
     episodes_before = learner.episodes_done
     bar = tqdm(total=len(batches), unit="batch", disable=not progress or rank != 0, desc=learner.name)
-    try:
-        for done, j in enumerate(batches, 1):
-            batch_logs = learner.learn(j, learner.fly(j))
-            logs.update(batch_logs)  # the latest value of every tag (model: M and N batches alternate)
-            rate = (learner.episodes_done - episodes_before) / max(time.perf_counter() - start, 1e-9)
-            bar.update(1)
-            main_loss = next((f"{v:.4g}" for k, v in batch_logs.items() if k.startswith("loss/")), None)
-            bar.set_postfix(episodes_per_s=f"{rate:.1f}", **({"loss": main_loss} if main_loss else {}))
-            if writer is not None:
-                for tag, value in batch_logs.items():  # training scalars every batch: cheap
-                    writer.add_scalar(tag, value, learner.next_batch)
-            log_now, save_now = done % b.log_every == 0, done % b.checkpoint_every == 0
-            if done <= common and (log_now or save_now):
-                snap = learner.snapshot()
-                if log_now:
-                    _log(writer, learner, snap, heldout, learner.next_batch, previous)
-                    previous = {k: snap.tensors[k] for k in ("A", "B")}
-                    if writer is not None:
-                        writer.add_scalar("perf/episodes_per_second", rate, learner.next_batch)
-                if save_now and rank == 0:
-                    seconds = seconds_before + time.perf_counter() - start
-                    save_learner_checkpoint(out / CHECKPOINT, learner, snap, seconds, {})
-    except KeyboardInterrupt:
-        interrupted = True
-        print(
-            f"\ninterrupted after {learner.episodes_done} episodes: writing a checkpoint "
-            "(resume with --resume)"
-        )
-    finally:
-        bar.close()
-    seconds = seconds_before + time.perf_counter() - start
+    # the first Ctrl-C stops the batches; a later one waits until the checkpoint, summary.json and
+    # TensorBoard are written (the handler switches, so none falls in between)
+    with deferred_interrupts(HELD_BACK, first_stops=True) as guard:
+        try:
+            for done, j in enumerate(batches, 1):
+                batch_logs = learner.learn(j, learner.fly(j))
+                logs.update(batch_logs)  # the latest value of every tag (model: M and N batches alternate)
+                rate = (learner.episodes_done - episodes_before) / max(time.perf_counter() - start, 1e-9)
+                bar.update(1)
+                main_loss = next((f"{v:.4g}" for k, v in batch_logs.items() if k.startswith("loss/")), None)
+                bar.set_postfix(episodes_per_s=f"{rate:.1f}", **({"loss": main_loss} if main_loss else {}))
+                if writer is not None:
+                    for tag, value in batch_logs.items():  # training scalars every batch: cheap
+                        writer.add_scalar(tag, value, learner.next_batch)
+                log_now, save_now = done % b.log_every == 0, done % b.checkpoint_every == 0
+                if done <= common and (log_now or save_now):
+                    snap = learner.snapshot()
+                    if log_now:
+                        _log(writer, learner, snap, heldout, learner.next_batch, previous)
+                        previous = {k: snap.tensors[k] for k in ("A", "B")}
+                        if writer is not None:
+                            writer.add_scalar("perf/episodes_per_second", rate, learner.next_batch)
+                    if save_now and rank == 0:
+                        seconds = seconds_before + time.perf_counter() - start
+                        save_learner_checkpoint(out / CHECKPOINT, learner, snap, seconds, {})
+        except KeyboardInterrupt:
+            interrupted = True
+            guard.hold()  # also when the KeyboardInterrupt came from elsewhere than this guard
+            print(
+                f"\ninterrupted after {learner.episodes_done} episodes: writing a checkpoint "
+                "(resume with --resume)",
+                file=sys.stderr,
+                flush=True,
+            )
+        finally:
+            bar.close()
+        seconds = seconds_before + time.perf_counter() - start
+        return _finish(learner, heldout, out, writer, rank, world_size, seconds, previous, logs, interrupted)
+
+
+def _finish(learner, heldout, out: Path, writer, rank, world_size, seconds, previous, logs, interrupted):
+    """The final checkpoint (first: it is what a run must not lose), held-out scalars and summary.json."""
     snap = learner.snapshot()
     episodes = sum_over_ranks(learner.episodes_done)
     if rank != 0:
         return {}
-    scalars = _log(writer, learner, snap, heldout, learner.next_batch, previous, logs)
     save_learner_checkpoint(out / CHECKPOINT, learner, snap, seconds, {"interrupted": interrupted})
+    scalars = _log(writer, learner, snap, heldout, learner.next_batch, previous, logs)
     summary = {
         "episodes": episodes,
         "seconds": round(seconds, 3),
@@ -228,11 +295,16 @@ def _train_loop(learner: Learner, heldout, out: Path, writer, rank, world_size, 
 
 def main(argv: list[str] | None = None) -> int:
     """Bootstrap the control tensors (Algorithm 1) in a simulated world; see README."""
-    cfg, options = parse_args(argv, "hebbvision-train", main.__doc__, extra=TrainOptions)
-    out = Path(options["out"])
-    save_config(cfg, out / "config.yaml")
-    summary = train(cfg, out, resume=options["resume"], progress=options["progress"])
+    cfg, options = parse_program(argv, PROG, main.__doc__, extra=TrainOptions)
+    summary = train(
+        cfg,
+        options["out"],
+        options["resume"],
+        progress=options["progress"],
+        overwrite=options["overwrite"],
+        allow_changes=options["allow_changes"],
+    )
     if summary:
         print(json.dumps(summary, indent=2))
-        print(f"tensorboard --logdir {out / 'tb'}", file=sys.stderr)
+        print(f"tensorboard --logdir {Path(summary['checkpoint']).parent / 'tb'}", file=sys.stderr)
     return 130 if summary.get("interrupted") else 0
