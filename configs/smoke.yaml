@@ -26,3 +26,5 @@ eval:
   trials: 3
   example_rot_deg: 5.0
   example_trans_m: 0.2
+animation:
+  enabled: false  # the tests that check animations turn them on

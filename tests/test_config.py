@@ -32,6 +32,9 @@ def test_overrides_reach_nested_fields():
         (["--dynamics.order", "third"], r"(?s)dynamics\.order.*second.*first.*third"),
         (["--dynamics.mas", "1"], r"unrecognized arguments: --dynamics\.mas"),
         (["--run.device", "tpu"], r"run\.device = 'tpu'"),
+        (["--animation.fps", "0"], r"animation\.fps = 0 is not allowed: an integer in \[1, 120\]"),
+        (["--animation.format", "avi"], r"(?s)animation\.format.*mp4.*gif"),
+        (["--env.termination_reward", "5"], r"env\.termination_reward = 5\.0 is not allowed: a reward <= 0"),
     ],
 )
 def test_bad_values_name_key_value_and_allowed(overrides, pattern):

@@ -3,10 +3,13 @@
     cfg = load_config("configs/forest.yaml", ["--dynamics.dt", "0.005"])
 
 Sections: ``physics.py`` (run, dynamics, eye, optics, world, render, sim, control), ``learning.py``
-(bootstrap, backprop), ``evaluation.py`` (eval); ``parse.py`` holds ``Config`` and its parser.
+(bootstrap, backprop), ``evaluation.py`` (eval), ``animation.py`` (animation), ``env.py`` (env, the
+Gymnasium environment); ``parse.py`` holds ``Config`` and its parser.
 """
 
+from .animation import AnimationConfig
 from .base import ConfigError, require
+from .env import EnvConfig
 from .evaluation import EvalConfig
 from .learning import BackpropConfig, BootstrapConfig
 from .parse import (
@@ -33,12 +36,14 @@ from .physics import (
 )
 
 __all__ = [
+    "AnimationConfig",
     "BackpropConfig",
     "BootstrapConfig",
     "Config",
     "ConfigError",
     "ControlConfig",
     "DynamicsConfig",
+    "EnvConfig",
     "EvalConfig",
     "EyeConfig",
     "OpticsConfig",

@@ -17,7 +17,9 @@ import yaml
 from jsonargparse import ArgumentParser, set_parsing_settings
 
 from ..atomic import atomic_write_text
+from .animation import AnimationConfig
 from .base import ConfigError
+from .env import EnvConfig
 from .evaluation import EvalConfig
 from .learning import BackpropConfig, BootstrapConfig
 from .physics import (
@@ -71,6 +73,10 @@ class Config:
     """The backprop comparison (bootstrap.method = backprop)."""
     eval: EvalConfig = field(default_factory=EvalConfig)
     """The eval program: convergent examples and region of attraction."""
+    animation: AnimationConfig = field(default_factory=AnimationConfig)
+    """Flight animations (eval, hebbvision-fly) and the chase camera."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """The Gymnasium environment: episodes, actions, reward, termination."""
 
 
 def build_parser(prog: str = "hebbvision", description: str = ""):

@@ -85,37 +85,43 @@ def closed_loop(
     record: bool = True,
     goal=None,
     on_step=None,
+    observe=None,
 ) -> Trajectory:
     """Run ``controller`` in closed loop for ``duration`` s from rest at (B, 3, 3), (B, 3) world poses.
 
     ``goal``: a ``Goal`` (default ``sim.goal()``; pass it to compute the goal image once per world).
     ``record``: keep the velocities too (the errors are always kept: success and settling need them).
-    ``on_step()`` is called after each step (progress bars). The controller runs under ``no_grad``.
+    ``on_step()`` is called after each step (progress bars). ``observe(t, obs)`` sees every observation
+    (t = 0 the reset; an animation's ``FlightRecorder``). The controller runs under ``no_grad``.
     """
     goal = goal if goal is not None else sim.goal()
     steps = max(1, round(duration / sim.dt))
     rec = _Recorder(goal, record)
     if isinstance(controller, NoControl):
-        return _coast(sim, rotation, position, steps, rec, on_step)
+        return _coast(sim, rotation, position, steps, rec, on_step, observe)
     nearness = needs_nearness(controller)
 
-    def observe(t: int, obs) -> None:
+    def seen(t: int, obs) -> None:
         rec.add(obs.state)
+        if observe is not None:
+            observe(t, obs)
         if t and on_step is not None:
             on_step()
 
     policy = controlled_by(controller, goal, nearness)
-    flight = fly(sim, Start(rotation, position), steps, policy, observe=observe, nearness=nearness)
+    flight = fly(sim, Start(rotation, position), steps, policy, observe=seen, nearness=nearness)
     return rec.trajectory(sim.dt, flight.diverged.cpu())
 
 
-def _coast(sim, rotation, position, steps, rec, on_step) -> Trajectory:
+def _coast(sim, rotation, position, steps, rec, on_step, observe=None) -> Trajectory:
     """No control: from rest with zero input eq. 1 keeps the body exactly at rest (v' = v x w - eps v
     = 0), so the trajectory is the initial pose throughout; nothing needs rendering (a test checks this
-    against the rendered loop)."""
-    sim.reset(rotation, position, nearness=False)
-    for _ in range(steps + 1):
+    against the rendered loop). ``observe`` sees the reset's observation at every t."""
+    obs = sim.reset(rotation, position, nearness=False)
+    for t in range(steps + 1):
         rec.add(sim.state)
+        if observe is not None:
+            observe(t, obs)
     if on_step is not None:
         for _ in range(steps):
             on_step()

@@ -13,6 +13,7 @@ import time
 import numpy as np
 import torch
 
+from ..animation import FlightRecorder
 from ..config import Config, config_to_dict
 from .controllers import EvalSetupError
 from .roa import KINDS, Level, initial_poses, level_stats, levels_from_config
@@ -43,10 +44,15 @@ def plan_runs(sim, goal, cfg: Config) -> tuple[list[Level], torch.Tensor, torch.
     return levels, torch.cat([r for r, _ in poses]), torch.cat([p for _, p in poses]), index
 
 
-def run_item(sim, goal, ctrl, r, p, ev, keep_example: bool, on_step) -> dict:
-    """One (controller, batch) work item -> per-run results (and the example's trajectory if asked)."""
+def run_item(sim, goal, ctrl, r, p, ev, keep_example: bool, on_step, frames=None) -> dict:
+    """One (controller, batch) work item -> per-run results (and the example's trajectory if asked).
+
+    ``frames`` = (stride, count) (``animation.frame_schedule``): with ``keep_example``, also keep the
+    example's poses and images at those frames for its animation (``["example"]["flight"]``)."""
     start = time.perf_counter()
-    traj = closed_loop(sim, ctrl, r, p, ev.duration, record=keep_example, goal=goal, on_step=on_step)
+    recorder = FlightRecorder(*frames) if frames is not None and keep_example else None
+    traj = closed_loop(sim, ctrl, r, p, ev.duration, record=keep_example, goal=goal, on_step=on_step,
+                       observe=recorder)  # fmt: skip
     rot, trans = final_errors(traj, ev.settle_window)
     out = {
         "final_rot": rot.cpu(),
@@ -65,6 +71,8 @@ def run_item(sim, goal, ctrl, r, p, ev, keep_example: bool, on_step) -> dict:
             "omega": traj.omega[:, 0].double().cpu().numpy(),
             "v": traj.v[:, 0].double().cpu().numpy(),
         }
+        if recorder is not None:
+            out["example"]["flight"] = recorder.record(sim.dt)
     return out
 
 

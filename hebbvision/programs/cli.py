@@ -1,5 +1,5 @@
-"""The console entry points: ``hebbvision-train``, ``-eval``, ``-view``, ``-compare``, ``-table`` and
-``-contrast`` (also ``./train`` and ``./eval``).
+"""The console entry points: ``hebbvision-train``, ``-eval``, ``-fly``, ``-view``, ``-compare``,
+``-table`` and ``-contrast`` (also ``./train`` and ``./eval``).
 
 Each runs its program's ``main`` and turns an error the user can fix (a bad config value, a checkpoint
 or mesh that does not load, an impossible evaluation) into one line ``PROG: error: ...`` and exit status
@@ -16,9 +16,11 @@ from ..checkpoint import CheckpointError
 from ..config import ConfigError
 from ..evaluation import EvalSetupError
 from ..scenes import WorldLoadError
-from . import compare, contrast, evaluate, table, train, view
+from . import compare, contrast, evaluate, fly, table, train, view
 
-__all__ = ["compare_main", "contrast_main", "eval_main", "table_main", "train_main", "view_main"]
+__all__ = [
+    "compare_main", "contrast_main", "eval_main", "fly_main", "table_main", "train_main", "view_main",
+]  # fmt: skip
 
 USER_ERRORS = (ConfigError, CheckpointError, EvalSetupError, WorldLoadError, table.TableError)
 """Errors that mean bad input: reported in one line, exit status 2."""
@@ -49,6 +51,10 @@ def train_main(argv: list[str] | None = None) -> int:
 
 def eval_main(argv: list[str] | None = None) -> int:
     return run_program("hebbvision-eval", evaluate.main, argv)
+
+
+def fly_main(argv: list[str] | None = None) -> int:
+    return run_program("hebbvision-fly", fly.main, argv)
 
 
 def view_main(argv: list[str] | None = None) -> int:

@@ -22,6 +22,7 @@ import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
+from ..animation import frame_schedule
 from ..checkpoint import load_checkpoint
 from ..config import Config, parse_args, save_config, with_subrays
 from ..evaluation import build_controllers, check_goal, evaluation_summary, plan_runs, run_item
@@ -32,6 +33,7 @@ from ..rundir import atomic_write_text, distributed, gather_objects, open_writer
 from ..scenes import world_from_config
 from ..simulator import Simulator
 from ..tb import figure_image
+from .fly import write_animations
 
 __all__ = ["EvalOptions", "evaluate", "main"]
 
@@ -43,7 +45,7 @@ class EvalOptions:
     """Options of hebbvision-eval besides the config."""
 
     out: str = "runs/latest"
-    """Output directory (created): summary.json, results.md, config.yaml, figures/, tb/."""
+    """Output directory (created): summary.json, results.md, config.yaml, figures/, tb/, animations/."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -83,15 +85,15 @@ def evaluate(cfg: Config, out: str | os.PathLike, checkpoints=(), progress: bool
         items = [(c, j) for c in range(len(controllers)) for j in range(len(batches))]
         mine = items[rank::world_size]
         steps = max(1, round(ev.duration / sim.dt))
+        frames = frame_schedule(cfg.animation, sim.dt, ev.duration) if cfg.animation.enabled else None
         bar = tqdm(total=len(mine) * steps, unit="step", disable=not progress or rank != 0, desc="eval")
         results = {}
         try:
             for c, j in mine:
                 bar.set_postfix(controller=controllers[c].label, batch=j)
                 sl = batches[j]
-                results[(c, j)] = run_item(
-                    sim, goal, controllers[c].module, r0[sl], p0[sl], ev, j == 0, lambda: bar.update(1)
-                )
+                module, step = controllers[c].module, lambda: bar.update(1)
+                results[(c, j)] = run_item(sim, goal, module, r0[sl], p0[sl], ev, j == 0, step, frames=frames)
         finally:
             bar.close()
         goal_position = goal.position.tolist()
@@ -103,7 +105,23 @@ def evaluate(cfg: Config, out: str | os.PathLike, checkpoints=(), progress: bool
     summary["world_size"] = world_size
     summary["seconds"] = round(time.perf_counter() - start, 3)
     _write(out, cfg, summary, {e.label: merged[(c, 0)]["example"] for c, e in enumerate(controllers)})
+    if frames is not None:
+        _animate(out, cfg, world, eye, goal, {e.label: merged[(c, 0)]["example"]["flight"]
+                                              for c, e in enumerate(controllers)})  # fmt: skip
     return summary
+
+
+def _animate(out: Path, cfg, world, eye, goal, flights: dict) -> None:
+    """DIR/animations: the convergent example's flight animations; the GIFs into TensorBoard (tb/)."""
+    from torch.utils.tensorboard import SummaryWriter  # as rundir.open_writer: ~1 s, only when used
+
+    to_tb = cfg.animation.tensorboard
+    writer = SummaryWriter(str(out / "tb"), filename_suffix=".animations") if to_tb else None
+    try:
+        write_animations(out / "animations", cfg, world, eye, goal, flights, writer)
+    finally:
+        if writer is not None:
+            writer.close()
 
 
 def _write(out: Path, cfg, summary: dict, examples: dict) -> None:
