@@ -4,7 +4,9 @@
     flight = fly(sim, Start(r0, p0), steps, controlled_by(controller, goal), observe=recorder)
 
 Every loop over ``Simulator.step`` in hebbvision is this one: Hebbian bootstrapping, both backprop
-recipes, held-out states, the eval program's closed loops and the learning-curve comparison. A *policy*
+recipes, held-out states, the eval program's closed loops and the learning-curve comparison. The
+Gymnasium environment, whose loop is its user's, takes each step through the same guards
+(``guarded_step``). A *policy*
 maps the latest ``Observation`` to the next command (torque and force, or body velocities for the
 first-order system): ``constant`` commands or a controller in closed loop (``controlled_by``).
 ``keep`` stacks fields of every step's observation (``y``, ``y_dot``, ``mu``) or state (``omega``,
@@ -27,7 +29,17 @@ import torch
 from .dynamics import NonFiniteStateError
 from .simulator import Goal, Observation, Simulator
 
-__all__ = ["MAX_OMEGA", "MAX_V", "Flight", "Policy", "Start", "constant", "controlled_by", "fly"]
+__all__ = [
+    "MAX_OMEGA",
+    "MAX_V",
+    "Flight",
+    "Policy",
+    "Start",
+    "constant",
+    "controlled_by",
+    "fly",
+    "guarded_step",
+]
 
 MAX_OMEGA = 1.0e3
 """rad/s: far beyond any fly (saccades peak near 30 rad/s); a body spinning faster has diverged."""
@@ -101,7 +113,7 @@ def fly(
             observe(0, obs)
         for t in range(1, steps + 1):
             a, b = policy(obs)
-            obs, diverged = _guarded_step(sim, a, b, diverged, nearness)
+            obs, diverged = guarded_step(sim, a, b, diverged, nearness)
             for name, values in records.items():
                 values.append(getattr(obs.state if name in _STATE_FIELDS else obs, name))
             if observe is not None:
@@ -109,8 +121,9 @@ def fly(
     return Flight({name: torch.stack(values) for name, values in records.items()}, diverged, obs)
 
 
-def _guarded_step(sim: Simulator, a, b, diverged: torch.Tensor, nearness: bool):
-    """One simulator step with the divergence guards; returns (obs, diverged)."""
+def guarded_step(sim: Simulator, a, b, diverged: torch.Tensor, nearness: bool = False):
+    """One simulator step with the divergence guards (module docstring): commands (B, 3), (B, 3); the
+    bodies already ``diverged`` (B,) bool get zero commands. -> (obs, diverged so far)."""
     bad = ~(torch.isfinite(a).all(-1) & torch.isfinite(b).all(-1))
     diverged, before = diverged | bad, sim.state
     for _ in range(3):

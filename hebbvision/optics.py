@@ -81,6 +81,9 @@ class IdentityFilter(torch.nn.Module):
     def reset(self, y0: torch.Tensor) -> None:
         """No state to fill."""
 
+    def reset_rows(self, rows: torch.Tensor, y0: torch.Tensor) -> None:
+        """No state to fill."""
+
     def forward(self, y: torch.Tensor) -> torch.Tensor:
         """(B, n) the input unchanged."""
         return y
@@ -126,6 +129,10 @@ class LogNormalFilter(torch.nn.Module):
         self._history = y0.detach().unsqueeze(0).repeat(len(self.taps), *([1] * y0.dim())).clone()
         self._pos = 0
 
+    def reset_rows(self, rows: torch.Tensor, y0: torch.Tensor) -> None:
+        """Fill the history of the bodies ``rows`` (k,) with y0 (k, n); the others keep theirs."""
+        self._history[:, rows] = y0.detach().to(self._history.dtype)
+
     def forward(self, y: torch.Tensor) -> torch.Tensor:
         """(B, n) output Σ_m taps[m] y(t − m dt) after pushing y (B, n)."""
         if self._history is None or self._history.shape[1:] != y.shape:
@@ -153,6 +160,10 @@ class LowPassFilter(torch.nn.Module):
     def reset(self, y0: torch.Tensor) -> None:
         """Set the state to y0 (B, n) (the steady state)."""
         self._state = y0.detach().clone()
+
+    def reset_rows(self, rows: torch.Tensor, y0: torch.Tensor) -> None:
+        """Set the state of the bodies ``rows`` (k,) to y0 (k, n); the others keep theirs."""
+        self._state = self._state.index_copy(0, rows, y0.detach().to(self._state.dtype))
 
     def forward(self, y: torch.Tensor) -> torch.Tensor:
         """(B, n) the state after one step driven by y (B, n)."""

@@ -103,14 +103,17 @@ class Simulator:
         self.state = None
 
     # ---- poses ---------------------------------------------------------------------------------
-    def clear_of_surfaces(self, rotation: torch.Tensor, position: torch.Tensor) -> torch.Tensor:
-        """(B, 3, 3), (B, 3) -> (B,) bool: no surface within ``sim.clearance`` along 256 directions.
+    def clear_of_surfaces(
+        self, rotation: torch.Tensor, position: torch.Tensor, clearance: float | None = None
+    ) -> torch.Tensor:
+        """(B, 3, 3), (B, 3) -> (B,) bool: no surface within ``clearance`` (default ``sim.clearance``)
+        along 256 directions.
 
         Whether a spot is *inside* a closed object is not tested (face winding in loaded meshes is too
         often inconsistent to trust); the world's flight box is what keeps poses in open space.
         """
         hits = self.renderer.cast(rotation, position, self._probe)  # (B, 256)
-        return ~(hits.t < self.cfg.sim.clearance).any(-1)
+        return ~(hits.t < (self.cfg.sim.clearance if clearance is None else clearance)).any(-1)
 
     def random_free_poses(self, n: int, generator: torch.Generator | None = None, max_tries: int = 50):
         """-> (n, 3, 3) uniform random attitudes, (n, 3) positions uniform in the world's flight box,
@@ -138,7 +141,10 @@ class Simulator:
     # ---- images --------------------------------------------------------------------------------
     def _report(self, y: torch.Tensor) -> torch.Tensor:
         """What the photoreceptors report: filtered, then quantized, then noisy."""
-        out = self._filter(y)
+        return self._sense(self._filter(y))
+
+    def _sense(self, out: torch.Tensor) -> torch.Tensor:
+        """Quantized, then noisy, as configured."""
         if self.cfg.optics.quantize:
             out = quantize_8bit(out)
         if self.cfg.optics.shot_noise_photons > 0:
@@ -184,6 +190,39 @@ class Simulator:
         self._filter.reset(view.y)
         self._y = self._report(view.y)
         return Observation(self._y, torch.zeros_like(self._y), view.mu, self.state)
+
+    def reset_bodies(
+        self,
+        bodies: torch.Tensor,
+        rotation: torch.Tensor,
+        position: torch.Tensor,
+        *,
+        omega: torch.Tensor | None = None,
+        v: torch.Tensor | None = None,
+        nearness: bool = True,
+    ) -> Observation:
+        """Reset only ``bodies`` ((B,) bool, k of them True) to (k, 3, 3), (k, 3) world poses, at rest
+        unless body-frame ``omega``, ``v`` (k, 3) are given; their photoreceptor filters start at the
+        steady state of the new view (as ``reset``'s do). The other bodies keep their state, filter
+        history and last image, so their next ``y_dot`` is unchanged. -> the k reset bodies' Observation
+        (``y_dot`` zero)."""
+        if self.state is None:
+            raise RuntimeError("call reset(rotation, position) before reset_bodies()")
+        rows = bodies.to(self.device).nonzero().squeeze(-1)  # a host round trip, at resets only
+        new = BodyState.at_rest(
+            matrix_to_quat(rotation.to(self.device, self.dtype)), position.to(self.device, self.dtype)
+        )
+        moving = {k: x.to(self.device, self.dtype) for k, x in (("omega", omega), ("v", v)) if x is not None}
+        new = new.replace(**moving) if moving else new
+        fields = ("q", "p", "omega", "v")
+        self.state = self.state.replace(
+            **{k: getattr(self.state, k).index_copy(0, rows, getattr(new, k)) for k in fields}
+        )
+        view = self.renderer.render(new.rotation, new.p, nearness)
+        self._filter.reset_rows(rows, view.y)
+        y = self._sense(view.y)  # a unit-gain filter's steady-state output is its input
+        self._y = self._y.index_copy(0, rows, y)
+        return Observation(y, torch.zeros_like(y), view.mu, new)
 
     def step(self, a: torch.Tensor, b: torch.Tensor, nearness: bool = True) -> Observation:
         """Second order: torque ``a`` and force ``b`` (B, 3, body frame); first order (dynamics.order):

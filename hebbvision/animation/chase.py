@@ -92,9 +92,10 @@ class ChaseCamera:
         )
         return np.where(ahead[..., None], uv, np.nan)
 
-    def frames(self, rotations: torch.Tensor, positions: torch.Tensor) -> np.ndarray:
+    def frames(self, rotations: torch.Tensor, positions: torch.Tensor, trails=None) -> np.ndarray:
         """(T, 3, 3), (T, 3) body poses of one flight -> (T, H, W, 3) uint8 chase-camera frames, frame t
-        with the trajectory up to t drawn in."""
+        with the trajectory up to t drawn in; or, with ``trails`` (T arrays (k_t, 3) of world points),
+        frame t with trail t (T bodies at one instant, each with its own path)."""
         r = rotations.detach().cpu().double()
         p = positions.detach().cpu().double().numpy()
         gray = np.clip(self.luminance(rotations, positions) * 255, 0, 255).astype(np.uint8)
@@ -107,7 +108,7 @@ class ChaseCamera:
             draw = ImageDraw.Draw(image)
             project = lambda x, t=t: self.project(r_cam[t], p_cam[t], x)  # noqa: E731
             self._axes(draw, project(self.goal_position.numpy()), project(goal_tips), _GOAL_RGB)
-            self._polyline(draw, project(p[: t + 1]))
+            self._polyline(draw, project(p[: t + 1] if trails is None else trails[t]))
             self._axes(draw, project(p[t]), project(p[t] + length * r[t].numpy().T), _AXES_RGB, width=2)
             out[t] = np.asarray(image)
         return out
