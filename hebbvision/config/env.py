@@ -31,12 +31,13 @@ class EnvConfig:
     actions: Literal["normalized", "units"] = "normalized"
     """normalized: 6 values in [-1, 1] (clipped) scaled by max_angular and max_linear; units: torque (N m)
     and force (N), or angular (rad/s) and linear (m/s) velocity for the first-order system, unbounded."""
-    max_angular: float = 20.0
+    max_angular: float = 10.0
     """normalized: an action of 1 is this angular acceleration, rad/s^2 (torque = |I| times it), or
-    angular velocity, rad/s (first order)."""
-    max_linear: float = 1.0
+    angular velocity, rad/s (first order). Default: twice the largest the known-geometry PD law commands
+    from 10-30 deg and 0.25-0.5 m in the forest (5.0 rad/s^2 per axis, measured)."""
+    max_linear: float = 2.0
     """normalized: an action of 1 is this linear acceleration, m/s^2 (force = m times it), or linear
-    velocity, m/s (first order)."""
+    velocity, m/s (first order). Default: twice the PD law's largest there (1.05 m/s^2 per axis)."""
     rot_weight: float = 1.0
     """Reward: weight of the rotation error, per rad."""
     trans_weight: float = 1.0
