@@ -217,3 +217,21 @@ def test_smoke_eval_writes_one_animation_per_controller(tmp_path):
     events = EventAccumulator(str(tmp_path / "tb"))
     events.Reload()
     assert {"animations/pd", "animations/none"} <= set(events.Tags()["images"])
+
+
+def test_fly_program_writes_the_example_of_one_controller(tmp_path, capsys):
+    """hebbvision-fly: the convergent example alone, any controller, as a GIF (the fallback format) with
+    the frames of animation.fps / speed; one controller: no side-by-side video."""
+    from hebbvision.programs.cli import fly_main
+
+    argv = ["--config", str(SMOKE), "--eval.controllers", "[pd]", "--eval.duration", "0.3",
+            "--animation.format", "gif", "--animation.fps", "20", "--animation.panel_height", "32",
+            "--out", str(tmp_path), "--progress", "false"]  # fmt: skip
+    assert fly_main(argv) == 0
+    assert {p.name for p in tmp_path.iterdir()} == {"pd.gif", "config.yaml"}
+    assert str(tmp_path / "pd.gif") in capsys.readouterr().out
+    with Image.open(tmp_path / "pd.gif") as gif:
+        assert gif.n_frames == 7 and gif.size == (3 * 64 + 42 + 3 * 4, 14 + 32)  # 0.3 s at 20 fps, t = 0 too
+    with pytest.raises(SystemExit) as exit_:  # a bad value: the parser's one-line error, status 2
+        fly_main([*argv[:-4], "--animation.fps", "0", "--out", str(tmp_path / "x")])
+    assert exit_.value.code == 2 and not (tmp_path / "x").exists()
