@@ -1,5 +1,5 @@
-"""The console entry points: ``hebbvision-train``, ``-eval``, ``-view``, ``-compare``, ``-table`` and
-``-contrast`` (also ``./train`` and ``./eval``).
+"""The console entry points: ``hebbvision-train``, ``-eval``, ``-fly``, ``-view``, ``-compare``,
+``-table`` and ``-contrast`` (also ``./train`` and ``./eval``).
 
 Each runs its program's ``main`` and turns an error the user can fix (a bad config value, a checkpoint,
 eye file or mesh that does not load, a run directory that cannot be used, an impossible evaluation) into
@@ -14,7 +14,9 @@ import importlib
 import os
 import sys
 
-__all__ = ["compare_main", "contrast_main", "eval_main", "table_main", "train_main", "view_main"]
+__all__ = [
+    "compare_main", "contrast_main", "eval_main", "fly_main", "table_main", "train_main", "view_main",
+]  # fmt: skip
 
 
 def user_errors() -> tuple[type[Exception], ...]:
@@ -66,6 +68,10 @@ def train_main(argv: list[str] | None = None) -> int:
 
 def eval_main(argv: list[str] | None = None) -> int:
     return run_program("hebbvision-eval", "evaluate", argv)
+
+
+def fly_main(argv: list[str] | None = None) -> int:
+    return run_program("hebbvision-fly", "fly", argv)
 
 
 def view_main(argv: list[str] | None = None) -> int:

@@ -23,6 +23,7 @@ import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
+from ..animation import frame_schedule
 from ..checkpoint import checkpoint_config, read_meta
 from ..config import Config, with_subrays
 from ..evaluation import (
@@ -42,12 +43,13 @@ from ..rundir import RunDir, atomic_write_text, claimed, distributed, gather_obj
 from ..scenes import world_from_config
 from ..simulator import Simulator
 from ..tb import figure_image
+from .fly import write_animations
 from .options import parse_program
 
 __all__ = ["OUTPUTS", "EvalOptions", "evaluate", "main"]
 
 PROG = "hebbvision-eval"
-OUTPUTS = ("summary.json", "results.md", "config.yaml", "run.json", "figures", "tb")
+OUTPUTS = ("summary.json", "results.md", "config.yaml", "run.json", "figures", "tb", "animations")
 """What an evaluation writes in its directory."""
 
 
@@ -117,8 +119,9 @@ def _evaluate(cfg: Config, run: RunDir, checkpoints, progress: bool) -> dict:
                     controllers, certificates, cfg, cfg.control.k_p, cfg.control.k_d
                 )
         run.start(cfg)  # only now: a setup error leaves an existing DIR untouched (rank 0 writes)
+        frames = frame_schedule(cfg.animation, sim.dt, ev.duration) if cfg.animation.enabled else None
         fly_all = _Flights(sim, goal, controllers, r0, p0, ev, rank, world_size, progress)
-        results = fly_all(modules, "eval")
+        results = fly_all(modules, "eval", frames)
         sweep = {}
         for k_p in ev.gain_sweep:  # the same runs again, every law matched to another stiffness
             k_d = cfg.control.k_d * math.sqrt(k_p / cfg.control.k_p)
@@ -139,6 +142,12 @@ def _evaluate(cfg: Config, run: RunDir, checkpoints, progress: bool) -> dict:
     summary["world_size"] = world_size
     summary["seconds"] = round(time.perf_counter() - start, 3)
     _write(out, cfg, summary, {e.label: merged[(c, 0)]["example"] for c, e in enumerate(controllers)})
+    if frames is not None:
+        _animate(out, cfg, world, eye, goal, {e.label: merged[(c, 0)]["example"]["flight"]
+                                              for c, e in enumerate(controllers)})  # fmt: skip
+    if frames is not None:
+        _animate(out, cfg, world, eye, goal, {e.label: merged[(c, 0)]["example"]["flight"]
+                                              for c, e in enumerate(controllers)})  # fmt: skip
     return summary
 
 
@@ -157,7 +166,8 @@ class _Flights:
     def n_batches(self) -> int:
         return len(self.batches)
 
-    def __call__(self, modules: dict, desc: str) -> dict:
+    def __call__(self, modules: dict, desc: str, frames=None) -> dict:
+        """``frames``: the animation's frame schedule (kept for the convergent example only)."""
         steps = max(1, round(self.ev.duration / self.sim.dt))
         bar = tqdm(total=len(self.mine) * steps, unit="step", disable=not self.show, desc=desc)
         results = {}
@@ -167,7 +177,7 @@ class _Flights:
                 bar.set_postfix(controller=label, batch=j)
                 sl = self.batches[j]
                 results[(c, j)] = run_item(self.sim, self.goal, modules[label], self.r0[sl], self.p0[sl],
-                                           self.ev, j == 0, lambda: bar.update(1))  # fmt: skip
+                                           self.ev, j == 0, lambda: bar.update(1), frames)  # fmt: skip
         finally:
             bar.close()
         return results
@@ -191,6 +201,19 @@ def _sweep_summary(gathered, controllers, levels, index, n_batches) -> dict:
             }
         out[f"{k_p:g}"] = entry
     return out
+
+
+def _animate(out: Path, cfg, world, eye, goal, flights: dict) -> None:
+    """DIR/animations: the convergent example's flight animations; the GIFs into TensorBoard (tb/)."""
+    from torch.utils.tensorboard import SummaryWriter  # as rundir.open_writer: ~1 s, only when used
+
+    to_tb = cfg.animation.tensorboard
+    writer = SummaryWriter(str(out / "tb"), filename_suffix=".animations") if to_tb else None
+    try:
+        write_animations(out / "animations", cfg, world, eye, goal, flights, writer)
+    finally:
+        if writer is not None:
+            writer.close()
 
 
 def _write(out: Path, cfg, summary: dict, examples: dict) -> None:
