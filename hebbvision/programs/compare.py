@@ -36,7 +36,7 @@ from tqdm import tqdm
 
 from ..config import Config, ConfigError, config_to_dict, with_subrays
 from ..control import law_from_config, make_law
-from ..evaluation import closed_loop, final_errors, success
+from ..evaluation import Criteria, closed_loop, final_errors, success
 from ..geometry import DEG, random_poses_around
 from ..learning import Bootstrapper, ForwardModelRegression, HeldOut, PolicyRegression, known_geometry_cosines
 from ..rundir import RunDir, claimed, open_writer, peak_rss_mb, write_json
@@ -115,7 +115,8 @@ class _Scorer:
         traj = closed_loop(
             self.sim, controller, self.r0, self.p0, o["duration"], record=False, goal=self.goal
         )
-        ok = success(traj, o["success_rot_deg"], o["success_trans_m"], o["settle_window_s"])
+        # absolute thresholds only: every run starts from the same small offset
+        ok = success(traj, Criteria(o["success_rot_deg"], o["success_trans_m"], 0.0, o["settle_window_s"]))
         rot, trans = final_errors(traj, o["settle_window_s"])
         out["success"] = float(ok.float().mean())
         out["success_rot"] = float((rot <= o["success_rot_deg"]).float().mean())  # inf when diverged
