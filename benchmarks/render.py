@@ -2,20 +2,27 @@
 
 Forest world, the 1,398-ommatidia eye, B = 256 random free poses, K = 1 and K = 7 sub-rays.
 - raw_embreex: one `scene.run` per call on pre-made float32 numpy rays (one core, no shading).
-- renderer_embree: EyeRenderer.render with the one-core `embree` backend (rays from poses, cast,
-  mipmapped shading, acceptance reduction, nearness), counted as the rays it casts.
+- raw_Nproc (the limit): N raw Embree processes side by side, each with its own scene, all casting the
+  same rays, released together by a barrier and timed over one wall interval (first start to last end);
+  N = the processes `embree-mp` renders on (its workers + the calling process). What this machine
+  allows N processes; below N x one core wherever cores share caches, memory or a hypervisor's time.
+- renderer_embree: the one-core fused renderer (rays from poses, cast, mipmapped shading, acceptance
+  reduction, nearness), counted as the rays it casts.
 - renderer_embree_mp: the same with `embree-mp` (worker processes, all cores).
-Targets (issue 3): renderer_embree / raw >= 0.85; renderer_embree_mp / raw >= 1.6 on 2 cores.
+Ratios: to one raw core (`*_over_raw`) and, for embree-mp, to the N-process limit (`*_over_limit`,
+its parallel efficiency). Targets (issue 18): renderer_embree / raw >= 0.85; renderer_embree_mp /
+limit >= 0.9 at K = 1 and K = 7.
 """
 
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 import os
+import time
 
 import numpy as np
 import torch
-from embreex import rtcore_scene
 from timing import best_seconds
 
 from hebbvision import load_config
@@ -24,35 +31,86 @@ from hebbvision.render.renderer import EyeRenderer
 from hebbvision.simulator import Simulator
 
 
+def _raw_process(vertices, faces, o, d, start, finish, times, slot) -> None:
+    """Child of `RawProcesses`: its own scene; per round wait at `start`, cast all rays, log the times."""
+    scene = build_scene(vertices, faces)
+    scene.run(o[:1024], d[:1024], output=1)  # warm
+    while True:
+        start.wait()
+        if times[2 * slot] < 0:  # told to stop
+            return
+        t0 = time.perf_counter()
+        scene.run(o, d, output=1)
+        times[2 * slot], times[2 * slot + 1] = t0, time.perf_counter()
+        finish.wait()
+
+
+class RawProcesses:
+    """Calling it runs `scene.run` on all the rays in each of N forked processes at once and returns
+    the wall interval from the first start to the last end (perf_counter is one clock for all)."""
+
+    def __init__(self, world, o: np.ndarray, d: np.ndarray, n: int):
+        ctx = mp.get_context("fork")
+        self.n = n
+        self._start, self._finish = ctx.Barrier(n + 1), ctx.Barrier(n + 1)
+        self._times = ctx.RawArray("d", 2 * n)
+        args = (world.vertices, world.faces, o, d, self._start, self._finish, self._times)
+        self._procs = [ctx.Process(target=_raw_process, args=(*args, i), daemon=True) for i in range(n)]
+        for p in self._procs:
+            p.start()
+
+    def __call__(self) -> float:
+        self._start.wait()
+        self._finish.wait()
+        t = np.frombuffer(self._times, np.float64)
+        return float(t[1::2].max() - t[0::2].min())
+
+    def close(self) -> None:
+        self._times[0::2] = [-1.0] * self.n
+        self._start.wait()
+        for p in self._procs:
+            p.join(timeout=10)
+
+
 def case(world, eye, rot, pos, k: int, rounds: int = 6) -> dict:
-    """Best-of-``rounds`` rates, the three contenders timed in rotation within each round: this VM's
+    """Best-of-``rounds`` rates, the contenders timed in rotation within each round: this VM's
     single-core speed drifts by tens of percent from minute to minute, and timing them back to back
-    lets that drift hit all three alike instead of skewing their ratios."""
+    lets that drift hit all alike instead of skewing their ratios."""
     n_rays = rot.shape[0] * eye.n * (k if k == 1 else k + 1)  # K > 1 adds the axis rays for mu
     single = EyeRenderer(world, eye, subrays=k, backend="embree")
     multi = EyeRenderer(world, eye, subrays=k, backend="embree-mp")
+    processes = multi.caster.num_workers + 1
     dirs = torch.einsum("bij,nkj->bnki", rot, single.subray_directions).reshape(-1, 3)
     origins = pos[:, None, None, :].expand(-1, eye.n, k, 3).reshape(-1, 3)
     o = np.ascontiguousarray(origins.numpy(), dtype=np.float32)
     d = np.ascontiguousarray(dirs.numpy(), dtype=np.float32)
     scene = build_scene(world.vertices, world.faces)
-    assert isinstance(scene, rtcore_scene.EmbreeScene)
-    contenders = {"raw": (len(o), lambda: scene.run(o, d, output=1)),
-                  "embree": (n_rays, lambda: single.render(rot, pos)),
-                  "embree-mp": (n_rays, lambda: multi.render(rot, pos))}
+    limit = RawProcesses(world, o, d, processes)
+    contenders = {
+        "raw": (len(o), lambda: best_seconds(lambda: scene.run(o, d, output=1), repeats=1)),
+        "limit": (processes * len(o), lambda: [limit(), limit()][1]),  # warm-up + timed, as the others
+        "embree": (n_rays, lambda: best_seconds(lambda: single.render(rot, pos), repeats=1)),
+        "embree-mp": (n_rays, lambda: best_seconds(lambda: multi.render(rot, pos), repeats=1)),
+    }
     rates = dict.fromkeys(contenders, 0.0)
-    for _ in range(rounds):
-        for name, (count, fn) in contenders.items():
-            rates[name] = max(rates[name], count / best_seconds(fn, repeats=1))
-    single.close()
-    multi.close()
-    raw = rates["raw"]
+    try:
+        for _ in range(rounds):
+            for name, (count, seconds) in contenders.items():
+                rates[name] = max(rates[name], count / seconds())
+    finally:
+        limit.close()
+        single.close()
+        multi.close()
+    raw, lim = rates["raw"], rates["limit"]
     return {
         f"K{k}_raw_embreex_rays_per_s": round(raw),
+        f"K{k}_raw_{processes}proc_limit_rays_per_s": round(lim),
         f"K{k}_renderer_embree_rays_per_s": round(rates["embree"]),
         f"K{k}_renderer_embree_mp_rays_per_s": round(rates["embree-mp"]),
+        f"K{k}_ratio_limit_over_raw": round(lim / raw, 3),
         f"K{k}_ratio_renderer_embree_over_raw": round(rates["embree"] / raw, 3),
         f"K{k}_ratio_renderer_embree_mp_over_raw": round(rates["embree-mp"] / raw, 3),
+        f"K{k}_ratio_renderer_embree_mp_over_limit": round(rates["embree-mp"] / lim, 3),
     }
 
 
@@ -62,10 +120,11 @@ def main() -> None:
         rot, pos = sim.random_free_poses(256, torch.Generator().manual_seed(0))
         world, eye = sim.world, sim.eye
     result = {"benchmark": "render", "world": "forest", "faces": world.n_faces, "ommatidia": eye.n,
-              "batch": 256, "cpus": len(os.sched_getaffinity(0)), "torch_threads": torch.get_num_threads()}
+              "batch": 256, "cpus": len(os.sched_getaffinity(0)), "torch_threads": torch.get_num_threads(),
+              "loadavg_1min_before": round(os.getloadavg()[0], 2)}
     for k in (1, 7):
         result.update(case(world, eye, rot, pos, k))
-    result["targets"] = {"renderer_embree_over_raw": 0.85, "renderer_embree_mp_over_raw": 1.6}
+    result["targets"] = {"renderer_embree_over_raw": 0.85, "renderer_embree_mp_over_limit": 0.9}
     result["loadavg_1min"] = round(os.getloadavg()[0], 2)
     print(json.dumps(result))
 
