@@ -27,7 +27,7 @@ from timing import best_seconds
 
 from hebbvision import load_config
 from hebbvision.render.embree_backend import build_scene
-from hebbvision.render.renderer import EyeRenderer
+from hebbvision.render.renderer import make_renderer
 from hebbvision.simulator import Simulator
 
 
@@ -77,8 +77,8 @@ def case(world, eye, rot, pos, k: int, rounds: int = 6) -> dict:
     single-core speed drifts by tens of percent from minute to minute, and timing them back to back
     lets that drift hit all alike instead of skewing their ratios."""
     n_rays = rot.shape[0] * eye.n * (k if k == 1 else k + 1)  # K > 1 adds the axis rays for mu
-    single = EyeRenderer(world, eye, subrays=k, backend="embree")
-    multi = EyeRenderer(world, eye, subrays=k, backend="embree-mp")
+    single = make_renderer(world, eye, subrays=k, backend="embree")
+    multi = make_renderer(world, eye, subrays=k, backend="embree-mp")
     processes = multi.caster.num_workers + 1
     dirs = torch.einsum("bij,nkj->bnki", rot, single.subray_directions).reshape(-1, 3)
     origins = pos[:, None, None, :].expand(-1, eye.n, k, 3).reshape(-1, 3)

@@ -20,7 +20,7 @@ import torch
 
 from hebbvision import load_config
 from hebbvision.render.embree_backend import build_scene
-from hebbvision.render.renderer import EyeRenderer
+from hebbvision.render.renderer import make_renderer
 from hebbvision.render.views import Scratch, _world_rays, pose_rows, shade_reduce
 from hebbvision.simulator import Simulator
 
@@ -29,7 +29,7 @@ K, BODIES, REPEATS, PASSES = 7, 64, 7, 3
 
 def chunks(world, eye, rend, rot, pos):
     """[(b0, hits, dirs)] of every chunk of bodies, as render_bodies casts them."""
-    poses, er = pose_rows(rot.numpy(), pos.numpy()), rend._eye_rays
+    poses, er = pose_rows(rot.numpy(), pos.numpy()), rend.eye_rays
     scene, step, out = build_scene(world.vertices, world.faces), er.chunk_bodies(len(poses)), []
     for b0 in range(0, len(poses), step):
         b1 = min(b0 + step, len(poses))
@@ -67,9 +67,9 @@ def main() -> None:
         with Simulator(cfg) as sim:
             rot, pos = sim.random_free_poses(BODIES, torch.Generator().manual_seed(0))
             world, eye = sim.world, sim.eye
-        with EyeRenderer(world, eye, subrays=K, backend="embree") as rend:
+        with make_renderer(world, eye, subrays=K, backend="embree") as rend:
             work = chunks(world, eye, rend, rot, pos)
-            er = rend._eye_rays
+            er = rend.eye_rays
         hit = np.mean(np.concatenate([h["primID"] for _, h, _ in work]) >= 0)
         cases = {"untextured": dataclasses.replace(er, footprint=None,
                                                    tables=dataclasses.replace(er.tables, textured=False)),

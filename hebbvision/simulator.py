@@ -21,7 +21,7 @@ from .dynamics import BodyState, RigidBody
 from .eye import Eye, fibonacci, get_eye
 from .geometry import matrix_to_quat, random_rotations
 from .optics import make_filter, quantize_8bit, shot_noise
-from .render.renderer import EyeRenderer
+from .render.renderer import make_renderer
 
 __all__ = ["Goal", "Observation", "Simulator", "eye_from_config", "world_from_config"]
 
@@ -108,7 +108,7 @@ class Simulator:
             else {"num_workers": cfg.render.workers}
         )
         self.world = world
-        self.renderer = EyeRenderer(
+        self.renderer = make_renderer(
             world,
             self.eye,
             cfg.optics.subrays,

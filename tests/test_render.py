@@ -10,7 +10,7 @@ from hebbvision.eye import get_eye
 from hebbvision.geometry import random_rotations, random_unit_vectors
 from hebbvision.optics import acceptance_subrays
 from hebbvision.render.raycast import make_raycaster
-from hebbvision.render.renderer import EyeRenderer
+from hebbvision.render.renderer import make_renderer
 from hebbvision.render.shade_kernel import fast_log2, shade_hits
 from hebbvision.render.shader import LuminanceShader, _fast_log2, _mip_pyramid
 from hebbvision.scenes import get_world
@@ -64,13 +64,15 @@ def test_mip_pyramid_levels_are_box_averages():
     torch.testing.assert_close(levels[-1][0, 0], img.mean())
 
 
-def test_renderer_matches_a_per_ray_loop_on_trimesh():
+@pytest.mark.parametrize("shader", ["fused", "torch"])
+def test_renderer_matches_a_per_ray_loop_on_trimesh(shader):
     """Whole pipeline (embree, K = 3, no mipmap) vs trimesh's own intersector + the numpy shader."""
     world, eye = get_world("house"), get_eye("icosphere", subdivisions=2)
     gen = torch.Generator().manual_seed(3)
     r = random_rotations(2, gen, torch.float64)
     p = torch.as_tensor(world.goal_position, dtype=torch.float64).expand(2, 3)
-    with EyeRenderer(world, eye, subrays=3, backend="embree", dtype=torch.float64, mipmap=False) as rend:
+    with make_renderer(world, eye, subrays=3, backend="embree", dtype=torch.float64, mipmap=False,
+                       shader=shader) as rend:
         view = rend.render(r, p)
     rays, weights = acceptance_subrays(eye, 3, 0)
     ref = make_raycaster("trimesh", world.vertices, world.faces)
@@ -91,7 +93,7 @@ def test_renderer_matches_a_per_ray_loop_on_trimesh():
 
 def test_nearness_inside_a_sphere_is_one_over_radius():
     world, eye = sphere_world(radius=20.0), get_eye("buchner71")
-    with EyeRenderer(world, eye, subrays=1, backend="embree") as rend:
+    with make_renderer(world, eye, subrays=1, backend="embree") as rend:
         view = rend.render(random_rotations(3, torch.Generator().manual_seed(0)), torch.zeros(3, 3))
     # the icosphere's flat faces are at most 0.06% closer than its vertices (subdivision 6)
     torch.testing.assert_close(view.mu, torch.full_like(view.mu, 1 / 20.0), rtol=1e-3, atol=0)
@@ -100,7 +102,7 @@ def test_nearness_inside_a_sphere_is_one_over_radius():
 
 def test_sky_has_zero_nearness():
     world, eye = get_world("house"), get_eye("buchner71")
-    with EyeRenderer(world, eye, subrays=1, backend="embree") as rend:
+    with make_renderer(world, eye, subrays=1, backend="embree") as rend:
         up = torch.tensor([[[0.0, 0, -1], [0, 1, 0], [1, 0, 0]]])  # body +X looks straight up
         view = rend.render(up, torch.as_tensor(world.goal_position)[None])
     sky = torch.isinf(view.distance)
@@ -108,12 +110,13 @@ def test_sky_has_zero_nearness():
     assert torch.allclose(view.y[0, eye.directions[:, 0] > 0.99], torch.tensor(world.sky_luminance))
 
 
-def test_batch_equals_single_renders():
+@pytest.mark.parametrize("shader", ["fused", "torch"])
+def test_batch_equals_single_renders(shader):
     world, eye = get_world("forest"), get_eye("buchner71")
     gen = torch.Generator().manual_seed(5)
     r = random_rotations(4, gen)
     p = torch.as_tensor(world.goal_position).expand(4, 3) + 0.3 * torch.randn(4, 3, generator=gen)
-    with EyeRenderer(world, eye, subrays=4, backend="embree") as rend:
+    with make_renderer(world, eye, subrays=4, backend="embree", shader=shader) as rend:
         batch = rend.render(r, p)
         for b in range(4):
             single = rend.render(r[b : b + 1], p[b : b + 1])

@@ -1,24 +1,44 @@
-"""Intel Embree through `embreex`, one core: the CPU ray caster.
+"""Intel Embree through `embreex`: the CPU ray casters, `embree` (one core) and `embree-mp` (all cores).
 
 embreex takes float32 (R, 3) numpy rays and returns, with `output=1`, per-ray `primID` (−1 on a miss),
 `tfar` (the ray parameter, 1e37 on a miss) and Embree's (u, v). The numpy↔torch conversion and the
-miss clean-up live in `write_hits`, which `parallel.py` reuses so both backends agree bit for bit.
+miss clean-up live in `write_hits`, which both casters use, so they agree bit for bit.
+
+`embree-mp` runs a `pool.WorkerPool` of processes, each with its own `EmbreeScene` (its state's
+``"scene"``) built once from a shared-memory copy of the mesh. Per cast the parent writes the rays into
+one shared block, every process (the parent too) pulls fixed-size chunks off the job's counter until
+none are left and writes finished hits straight into the same block: the same `cast_into` on the same
+scene data, ray by ray. The pool is also what the fused renderer (``fused.py``) runs its view jobs on.
 """
 
 from __future__ import annotations
 
+import math
+import os
+import weakref
+
 import numpy as np
 import torch
 
+from .pool import WorkerPool, next_chunk
 from .raycast import Hits, RayCaster, RayCasterBase, register_raycaster
 
-__all__ = ["EmbreeRayCaster", "build_scene", "cast_into", "hits_from_numpy", "write_hits"]
+__all__ = [
+    "EmbreeRayCaster",
+    "ParallelEmbreeRayCaster",
+    "build_scene",
+    "cast_into",
+    "hits_from_numpy",
+    "write_hits",
+]
 
 _INF_BITS = np.array(np.inf, np.float32).view(np.int32)
 
 
 def build_scene(vertices: np.ndarray, faces: np.ndarray, *, robust: bool = False):
     """Committed `EmbreeScene` over `vertices` (V, 3) float32 and `faces` (F, 3) int32."""
+    # imported here: the registry treats embreex as optional (requires="embreex"), so this module, which
+    # every make_raycaster call imports, must import without it
     from embreex import rtcore_scene
     from embreex.mesh_construction import TriangleMesh
 
@@ -72,6 +92,11 @@ def hits_from_numpy(t: np.ndarray, face: np.ndarray, bary: np.ndarray, device: t
     )
 
 
+def scene_state(vertices: np.ndarray, faces: np.ndarray, robust: bool = False) -> dict:
+    """A pool worker's state: ``{"scene": its own committed EmbreeScene}`` (``WorkerPool`` setup)."""
+    return {"scene": build_scene(vertices, faces, robust=robust)}
+
+
 class EmbreeRayCaster(RayCasterBase):
     """(R, 3) rays → `Hits` on one CPU core; CUDA rays round-trip through host memory.
 
@@ -84,7 +109,6 @@ class EmbreeRayCaster(RayCasterBase):
         self, vertices: np.ndarray, faces: np.ndarray, *, robust: bool = False, chunk_rays: int = 32768
     ):
         self.chunk_rays = chunk_rays
-        self._scratch = None  # ray arrays for render_views, made on its first call
         self.scene = build_scene(vertices, faces, robust=robust)
         """The committed `embreex.rtcore_scene.EmbreeScene`, for callers that cast numpy rays directly."""
 
@@ -99,16 +123,134 @@ class EmbreeRayCaster(RayCasterBase):
             cast_into(self.scene, o[s], d[s], t[s], face[s], bary[s])
         return hits_from_numpy(t, face, bary, origins.device)
 
-    def render_views(self, eye, poses: np.ndarray, nearness: bool = True):
-        """(B, 12) float32 poses (``views.pose_rows``) -> ``views.ViewArrays`` (B, n) of ``eye``
-        (``views.EyeRays``): rays, cast, shading and K-reduction chunk by chunk, all in this process."""
-        from .views import Scratch, render_views
-
-        if self._scratch is None:
-            self._scratch = Scratch()
-        return render_views(self.scene, eye, poses, nearness, self._scratch)
+    def pool_for(self, n_rays: int) -> None:
+        """The worker pool that shares a call of ``n_rays``: none, this caster is one process."""
+        return None
 
 
 @register_raycaster("embree", requires="embreex")
 def _make_embree(vertices: np.ndarray, faces: np.ndarray, **options) -> RayCaster:
     return EmbreeRayCaster(vertices, faces, **options)
+
+
+# --- embree-mp ------------------------------------------------------------------------------------------
+
+# ray block layout per ray, int64 first so every field stays aligned whatever the capacity
+_RAY_FIELDS = (
+    ("face", np.int64, ()),
+    ("origins", np.float32, (3,)),
+    ("directions", np.float32, (3,)),
+    ("t", np.float32, ()),
+    ("bary", np.float32, (2,)),
+)
+_RAY_BYTES = sum(np.dtype(dt).itemsize * math.prod(tail) for _, dt, tail in _RAY_FIELDS)
+
+
+def _ray_views(buf: memoryview, capacity: int) -> dict[str, np.ndarray]:
+    """Named numpy views (capacity, ...) of one shared ray block."""
+    views, offset = {}, 0
+    for name, dtype, tail in _RAY_FIELDS:
+        views[name] = np.ndarray((capacity, *tail), dtype, buffer=buf, offset=offset)
+        offset += views[name].nbytes
+    return views
+
+
+def _cast_job(state: dict, buf: memoryview, counter, capacity: int, n_rays: int, chunk: int) -> int:
+    """Pool job: cast chunks [k·chunk, (k+1)·chunk) of the shared ray block until the counter passes
+    the end; returns the rays this process cast."""
+    views, scene, done = _ray_views(buf, capacity), state["scene"], 0
+    while True:
+        k = next_chunk(counter)
+        lo, hi = k * chunk, min((k + 1) * chunk, n_rays)
+        if lo >= n_rays:
+            return done
+        cast_into(
+            scene,
+            views["origins"][lo:hi],
+            views["directions"][lo:hi],
+            views["t"][lo:hi],
+            views["face"][lo:hi],
+            views["bary"][lo:hi],
+        )
+        done += hi - lo
+
+
+class ParallelEmbreeRayCaster(RayCasterBase):
+    """(R, 3) rays → `Hits`, Embree on `num_workers` worker processes plus the calling one.
+
+    Not thread-safe: one cast at a time per caster. Casts below `min_parallel_rays` stay in-process,
+    where the round trip to the workers would cost more than it saves. Workers start on the first
+    large cast and stop on `close()`, on context-manager exit, when the caster is garbage-collected and
+    at interpreter exit (`weakref.finalize`); after a failed cast the next one starts them afresh.
+    """
+
+    def __init__(
+        self,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        *,
+        num_workers: int | None = None,
+        start_method: str = "fork",
+        timeout: float = 120.0,
+        chunk_rays: int = 8192,
+        min_parallel_rays: int = 32768,
+        robust: bool = False,
+    ):
+        if num_workers is None:
+            num_workers = max(0, len(os.sched_getaffinity(0)) - 1)
+        self.num_workers, self.start_method, self.timeout = num_workers, start_method, timeout
+        self.chunk_rays, self.min_parallel_rays, self.robust = chunk_rays, min_parallel_rays, robust
+        self._mesh = {"vertices": vertices, "faces": faces}
+        self._local = EmbreeRayCaster(vertices, faces, robust=robust)  # the parent's own share
+        self.scene = self._local.scene
+        """The parent's committed `EmbreeScene`; each worker's state holds its own as ``"scene"``."""
+        self._pool: WorkerPool | None = None
+        self._finalizer: weakref.finalize | None = None
+
+    def pool_for(self, n_rays: int) -> WorkerPool | None:
+        """The running worker pool (started now if need be) when a call of ``n_rays`` is worth sharing,
+        else None: no workers, or too few rays."""
+        if self.num_workers == 0 or n_rays < self.min_parallel_rays:
+            return None
+        if self._pool is None or self._pool.closed:
+            self.close()
+            self._pool = WorkerPool(
+                scene_state,
+                self._mesh,
+                self.num_workers,
+                options={"robust": self.robust},
+                start_method=self.start_method,
+                timeout=self.timeout,
+                name="hebbvision-embree-worker",
+            )
+            # runs pool.close on close(), on garbage collection and at interpreter exit, whichever first
+            self._finalizer = weakref.finalize(self, self._pool.close)
+        return self._pool
+
+    def _cast_flat(self, origins: torch.Tensor, directions: torch.Tensor) -> Hits:
+        n, dev = len(origins), origins.device
+        pool = self.pool_for(n)
+        if pool is None:
+            return self._local.cast(origins, directions)
+        buf = pool.block("cast", n * _RAY_BYTES)
+        capacity = len(buf) // _RAY_BYTES
+        views = _ray_views(buf, capacity)
+        # numpy copies, not torch ones: torch's OpenMP threads keep spinning after a parallel copy and
+        # take the core the worker is about to need (measured: mp fell to 0.5× one core)
+        views["origins"][:n] = origins.detach().cpu().numpy()
+        views["directions"][:n] = directions.detach().cpu().numpy()
+        pool.run(_cast_job, "cast", capacity, n, self.chunk_rays, local={"scene": self.scene})
+        # copies, because the shared block is overwritten by the next cast
+        t, face, bary = (torch.from_numpy(views[k][:n].copy()) for k in ("t", "face", "bary"))
+        return Hits(t.to(dev), face.to(dev), bary.to(dev))
+
+    def close(self) -> None:
+        """Stop the worker processes and free shared memory; the next large cast starts them again."""
+        if self._finalizer is not None:
+            self._finalizer()
+        self._pool, self._finalizer = None, None
+
+
+@register_raycaster("embree-mp", requires="embreex")
+def _make_embree_mp(vertices: np.ndarray, faces: np.ndarray, **options) -> RayCaster:
+    return ParallelEmbreeRayCaster(vertices, faces, **options)

@@ -112,7 +112,6 @@ _REGISTRY: dict[str, tuple[Factory, str | None]] = {}
 # (warp) cost nothing until asked for
 _BUILTIN_MODULES = (
     "hebbvision.render.embree_backend",
-    "hebbvision.render.parallel",
     "hebbvision.render.warp_backend",
 )
 
@@ -179,13 +178,13 @@ class TrimeshRayCaster(RayCasterBase):
     """Reference: trimesh's own numpy intersector (`trimesh.ray.ray_triangle`), nearest hit per ray."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        import trimesh
+        import trimesh  # here: optional for the registry (requires="trimesh"), and slow to import
 
         self._mesh = trimesh.Trimesh(vertices.astype(np.float64), faces, process=False)
         self._tree = _BoundsIndex(self._mesh.triangles)
 
     def _cast_flat(self, origins: torch.Tensor, directions: torch.Tensor) -> Hits:
-        from trimesh.ray.ray_triangle import ray_triangle_id
+        from trimesh.ray.ray_triangle import ray_triangle_id  # optional, as above
         from trimesh.triangles import points_to_barycentric
 
         o = origins.detach().cpu().double().numpy()

@@ -80,7 +80,7 @@ class LuminanceShader:
 
     def tables(self):
         """The same shading data as numpy arrays for the fused CPU kernel (``shade_kernel``)."""
-        from .shade_kernel import ShadingTables
+        from .shade_kernel import ShadingTables  # here: start-up time (numba), which the GPU path never needs
 
         def np32(x):
             return np.ascontiguousarray(x.detach().cpu().numpy(), dtype=np.float32)

@@ -1,14 +1,12 @@
-"""Whole views from poses inside the CPU ray casters: poses (B, 12) -> y, distance, mu (B, n).
+"""The fused renderer's kernels: whole views of bodies from poses (B, 12) -> y, distance, mu (B, n).
 
-Why: building B·n·K world rays in the parent, copying them to the workers and copying hits and
-luminance back costs as much as a fifth of the cast itself, and it is serial. Here a render call
-hands the ray caster only the poses; whoever renders a chunk of bodies (the one-core `embree`
-caster, or any process of `embree-mp`) makes that chunk's world rays, casts them, shades every
-hit and reduces each ommatidium's K sub-rays with their weights, all in cache-sized pieces with
-numba loops, and writes only the finished views. The eye's body-frame geometry and the shading
-tables (``EyeRays``) are given to each process once per renderer.
+One process renders a chunk of bodies (``render_bodies``) through an Embree scene: it makes that
+chunk's world rays, casts them, shades every hit and reduces each ommatidium's K sub-rays with their
+weights, all in cache-sized pieces with numba loops, and writes only the finished views. The eye's
+body-frame geometry and the shading tables travel as one ``EyeRays``. ``fused.FusedEyeRenderer``
+spreads the chunks over processes.
 
-The rule is the torch path's (``EyeRenderer`` with ``shader="torch"``), which it is tested against.
+The rule is the torch path's (``renderer.EyeRenderer``), which it is tested against.
 """
 
 from __future__ import annotations
