@@ -19,6 +19,8 @@ Speed notes (``benchmarks/shade_kernel.py`` measures them):
 - Each atlas texel is stored with its right, lower and lower-right neighbours (``quad_atlas``): a
   bilinear lookup is one 16-byte read in one cache line, not two rows' reads (mipmapped: -10 %).
 - The mip level uses ``fast_log2``, which the torch shader computes identically.
+- Array indices are unsigned (``_U``): numba wraps negative signed indices around, three
+  instructions per access, ~10 % of the kernel.
 """
 
 from __future__ import annotations
@@ -105,6 +107,7 @@ def _float(typingctx, i):
 
 
 _F0, _F1, _FHALF, _FMINCOS, _FMAXT = (np.float32(x) for x in (0.0, 1.0, 0.5, 0.1, 1e6))
+_U = np.uintp  # array indices as unsigned ints: numba then skips the negative-index wraparound (-10 %)
 _LOG2_C = np.float32(0.3466)  # fast_log2's mantissa curvature: the minimax choice (see there)
 
 
@@ -126,7 +129,7 @@ def _texel(x0, y0, width, height, u, v, stride):
     x = x0 + (u - np.float32(int(u))) * width - _FHALF  # >= x0 - 1/2 > 0
     y = y0 + (v - np.float32(int(v))) * height - _FHALF
     c, r = int(x), int(y)
-    return r * stride + c, x - np.float32(c), y - np.float32(r)
+    return _U(r * stride + c), x - np.float32(c), y - np.float32(r)
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
@@ -137,23 +140,28 @@ def _lerp2(a, b, c, d, fx, fy):
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True)
-def shade_reduce(prim, tfar, u, v, dirs, footprint, weights, rows, quad, stride, rects, sky, mipmap, out):
-    """Shade R = G·n·K hits (ray r = (g·n + i)·K + k) and reduce each group of K sub-rays:
+def shade_reduce(
+    prim, tfar, u, v, dirs, footprint, weights, rows, quad, stride, rects, sky, mipmap, group, out
+):
+    """Shade R = G·n·S hits in groups of S = ``group`` >= K rays per ommatidium, the first K its
+    sub-rays (ray r = (g·n + i)·S + k), and reduce each group's K sub-rays:
     out[g, i] = sum_k weights[i, k] · luminance of ray r.
 
     prim (R,) face (< 0 miss), tfar (R,), u, v (R,) barycentrics; dirs (R, 3) unit world directions
     and footprint (n,) radians, read only if ``mipmap``; rows (F, 16) ``kernel_rows``; quad (AH·AW, 4)
     ``quad_atlas`` of an atlas ``stride`` (AW) texels wide; rects (T·L, 4); weights (n, K); out (G, n)."""
     n, k_sub = weights.shape
-    r = 0
-    for g in range(prim.shape[0] // (n * k_sub)):
+    for g in range(prim.shape[0] // (n * group)):
         for i in range(n):
-            fp = footprint[i] if mipmap else _F0
+            iu = _U(i)
+            fp = footprint[iu] if mipmap else _F0
             acc = _F0
+            r = _U((g * n + i) * group)
             for k in range(k_sub):
-                f = prim[r]
+                face = prim[r]
                 lum = sky
-                if f >= 0:
+                if face >= 0:
+                    f = _U(face)
                     uu, vv = u[r], v[r]
                     lum = rows[f, 0] + uu * rows[f, 1] + vv * rows[f, 2]
                     base = int(rows[f, _TEX])
@@ -170,19 +178,19 @@ def shade_reduce(prim, tfar, u, v, dirs, footprint, weights, rows, quad, stride,
                             level = min(fast_log2(max(texels, _F1)), top)
                         low = int(level)  # level >= 0
                         frac = level - np.float32(low)
-                        q = base + low
+                        q = _U(base + low)
                         j, fx, fy = _texel(rects[q, 0], rects[q, 1], rects[q, 2], rects[q, 3], tu, tv, stride)
                         sample = _lerp2(quad[j, 0], quad[j, 1], quad[j, 2], quad[j, 3], fx, fy)
                         if frac > _F0:  # trilinear: mix in the next level (the top repeats itself)
-                            q = base + min(low + 1, int(top))
+                            q = _U(base + min(low + 1, int(top)))
                             j, fx, fy = _texel(
                                 rects[q, 0], rects[q, 1], rects[q, 2], rects[q, 3], tu, tv, stride
                             )
                             hi = _lerp2(quad[j, 0], quad[j, 1], quad[j, 2], quad[j, 3], fx, fy)
                             sample += frac * (hi - sample)
                         lum *= sample
-                acc += weights[i, k] * lum
-                r += 1
+                acc += weights[iu, _U(k)] * lum
+                r += _U(1)
             out[g, i] = acc
 
 
@@ -221,6 +229,7 @@ def shade_hits(
         tables.rects,
         np.float32(tables.sky),
         mipmap,
+        1,
         out.reshape(1, n),
     )
     return out

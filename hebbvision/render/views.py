@@ -12,14 +12,14 @@ The rule is the torch path's (``renderer.EyeRenderer``), which it is tested agai
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
 from numba import types
 from numba.extending import intrinsic
 
-from .shade_kernel import ShadingTables
+from .shade_kernel import _U, ShadingTables
 from .shade_kernel import shade_reduce as _shade
 
 __all__ = ["EyeRays", "ViewArrays", "pose_rows", "render_bodies", "render_views", "shade_reduce"]
@@ -34,6 +34,9 @@ class EyeRays:
     directions: (n, K, 3) unit sub-ray directions;  weights: (n, K) acceptance weights (rows sum to 1)
     footprint: (n,) mip prefilter width of each sub-ray, radians, or None (level 0: no mipmapping)
     axes: (n, 3) ommatidial axes, for the distance when K > 1;  tables: the shading tables
+    with_axes: (n, K + 1, 3) each ommatidium's sub-rays, then its axis (made from the above): with
+    nearness at K > 1 they are cast together, the axis right after the sub-rays it lies among, so it
+    finds the scene's data still in cache (cast apart, axis rays cost ~1.3x a sub-ray each)
     """
 
     directions: np.ndarray
@@ -41,6 +44,11 @@ class EyeRays:
     footprint: np.ndarray | None
     axes: np.ndarray
     tables: ShadingTables
+    with_axes: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        both = np.concatenate([self.directions, self.axes[:, None]], axis=1)
+        object.__setattr__(self, "with_axes", np.ascontiguousarray(both, np.float32))
 
     @property
     def n(self) -> int:
@@ -99,34 +107,41 @@ def _dot3(r0, r1, r2, x, y, z):
 
 @numba.njit(cache=True, nogil=True)
 def _world_rays(poses, b0, b1, body_dirs, origins, dirs):
-    """Rays of bodies [b0, b1) along the (m, 3) body-frame directions -> origins, dirs ((b1-b0)·m, 3)."""
+    """Rays of bodies [b0, b1) along the (m, 3) body-frame directions -> origins, dirs ((b1-b0)·m, 3).
+    Indices unsigned (``shade_kernel._U``): no negative-index wraparound."""
     m = body_dirs.shape[0]
-    r = 0
+    r = _U(0)
     for b in range(b0, b1):
-        p = poses[b]
-        for j in range(m):
+        p = poses[_U(b)]
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8]
+        px, py, pz = p[9], p[10], p[11]
+        for jj in range(m):
+            j = _U(jj)
             x, y, z = body_dirs[j, 0], body_dirs[j, 1], body_dirs[j, 2]
-            dirs[r, 0] = _dot3(p[0], p[1], p[2], x, y, z)
-            dirs[r, 1] = _dot3(p[3], p[4], p[5], x, y, z)
-            dirs[r, 2] = _dot3(p[6], p[7], p[8], x, y, z)
-            origins[r, 0], origins[r, 1], origins[r, 2] = p[9], p[10], p[11]
-            r += 1
+            dirs[r, 0] = _dot3(r00, r01, r02, x, y, z)
+            dirs[r, 1] = _dot3(r10, r11, r12, x, y, z)
+            dirs[r, 2] = _dot3(r20, r21, r22, x, y, z)
+            origins[r, 0], origins[r, 1], origins[r, 2] = px, py, pz
+            r += _U(1)
 
 
 @numba.njit(cache=True, nogil=True)  # no fastmath: it must keep inf
-def _axis_hits(prim, tfar, b0, distance, mu):
-    """Distance and nearness rows from b0 on, from the hits of one ray per ommatidium (body-major)."""
+def _axis_hits(prim, tfar, b0, stride, offset, distance, mu):
+    """Distance and nearness rows from b0 on, from hits in groups of ``stride`` rays per ommatidium
+    (body-major), the axis ray at ``offset`` in each group."""
     n = distance.shape[1]
-    r = 0
-    for b in range(b0, b0 + prim.shape[0] // n):
-        for i in range(n):
+    r = _U(offset)
+    for bb in range(b0, b0 + prim.shape[0] // (n * stride)):
+        b = _U(bb)
+        for ii in range(n):
+            i = _U(ii)
             if prim[r] >= 0:
                 distance[b, i] = tfar[r]
                 mu[b, i] = 1.0 / tfar[r]
             else:
                 distance[b, i] = np.inf
                 mu[b, i] = 0.0
-            r += 1
+            r += _U(stride)
 
 
 class Scratch:
@@ -141,13 +156,15 @@ class Scratch:
         return self.origins[:count], self.dirs[:count]
 
 
-def shade_reduce(eye: EyeRays, hits: dict, dirs: np.ndarray, b0: int, y: np.ndarray) -> None:
+def shade_reduce(eye: EyeRays, hits: dict, dirs: np.ndarray, b0: int, y: np.ndarray, stride: int = 0) -> None:
     """Shade one chunk's Embree ``hits`` (whole bodies from b0 on, rays body-major, then ommatidium,
-    then sub-ray; world ``dirs``) and write y[b0 + body, i] = sum_k weights[i, k] · luminance."""
+    then sub-ray, ``stride`` >= K rays per ommatidium of which the first K are its sub-rays (0: K);
+    world ``dirs``) and write y[b0 + body, i] = sum_k weights[i, k] · luminance."""
     t = eye.tables
     mipmap = eye.footprint is not None
     footprint = eye.footprint if mipmap else np.zeros(1, np.float32)
-    bodies = len(hits["primID"]) // (eye.n * eye.subrays)
+    stride = stride or eye.subrays
+    bodies = len(hits["primID"]) // (eye.n * stride)
     _shade(
         hits["primID"],
         hits["tfar"],
@@ -162,6 +179,7 @@ def shade_reduce(eye: EyeRays, hits: dict, dirs: np.ndarray, b0: int, y: np.ndar
         t.rects,
         np.float32(t.sky),
         mipmap,
+        stride,
         y[b0 : b0 + bodies],
     )
 
@@ -178,20 +196,17 @@ def render_bodies(
 ) -> None:
     """Render bodies [b0, b1) of ``poses`` (B, 12) through the Embree ``scene`` into rows of ``out``.
 
-    ``nearness``: cast the n axis rays per body for distance and mu when K > 1 (K = 1 reuses the
-    sub-ray hits); without it they are NaN there."""
-    count = (b1 - b0) * eye.n * eye.subrays
-    origins, dirs = scratch.rays(count)
-    _world_rays(poses, b0, b1, eye.directions.reshape(-1, 3), origins, dirs)
+    ``nearness``: also cast the axis ray of each ommatidium for distance and mu when K > 1 (K = 1
+    reuses the sub-ray hits); without it they are NaN there."""
+    k = eye.subrays
+    axes = k > 1 and nearness  # each ommatidium's K sub-rays, then its axis, in one cast
+    stride = k + 1 if axes else k
+    origins, dirs = scratch.rays((b1 - b0) * eye.n * stride)
+    _world_rays(poses, b0, b1, (eye.with_axes if axes else eye.directions).reshape(-1, 3), origins, dirs)
     hits = scene.run(origins, dirs, output=1)
-    shade_reduce(eye, hits, dirs, b0, out.y)
-    if eye.subrays == 1:
-        _axis_hits(hits["primID"], hits["tfar"], b0, out.distance, out.mu)
-    elif nearness:
-        origins, dirs = origins[: (b1 - b0) * eye.n], dirs[: (b1 - b0) * eye.n]
-        _world_rays(poses, b0, b1, eye.axes, origins, dirs)
-        hits = scene.run(origins, dirs, output=1)
-        _axis_hits(hits["primID"], hits["tfar"], b0, out.distance, out.mu)
+    shade_reduce(eye, hits, dirs, b0, out.y, stride)
+    if k == 1 or axes:
+        _axis_hits(hits["primID"], hits["tfar"], b0, stride, stride - 1, out.distance, out.mu)
     else:
         out.distance[b0:b1] = np.nan
         out.mu[b0:b1] = np.nan
