@@ -6,12 +6,13 @@
 Rays: `origins` random viewpoints × `directions` eye directions (Fibonacci sphere), then each direction
 split into `sub_rays` acceptance samples (centre plus a ring), as the renderer casts them. Rays are
 origin-major, the simulator's order. Every rate is the best of `repeats` runs, in rays per second.
+`raw_Nproc_limit`: N raw processes side by side, each casting all the rays (`timing.RawProcesses`,
+N = embree-mp's processes), the machine's limit, which `mp_over_limit` reads embree-mp against.
 """
 
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -19,6 +20,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 import trimesh
+from timing import RawProcesses
 
 from hebbvision.render import available_raycasters, make_raycaster
 
@@ -100,69 +102,42 @@ def make_rays(vertices: np.ndarray, n_origins: int, dirs: np.ndarray, seed: int)
     return np.ascontiguousarray(origins), np.ascontiguousarray(np.tile(dirs, (n_origins, 1)))
 
 
-def best_rates(fns: dict, n_rays: int, repeats: int) -> dict[str, float]:
-    """Rays per second of the fastest of `repeats` calls of each `fns[name]()`, after one warm-up each.
+def best_rates(fns: dict, repeats: int) -> dict[str, float]:
+    """Rays per second of the fastest of `repeats` calls of each `fns[name] = (rays, fn)`, after one
+    warm-up each; an `fn` that returns a float has timed itself (`RawProcesses`).
 
     Round-robin rather than one function after another, so that load from other jobs on the machine
     falls on every contender alike.
     """
     best = dict.fromkeys(fns, float("inf"))
-    for fn in fns.values():
+    for _, fn in fns.values():
         fn()
     for _ in range(repeats):
-        for name, fn in fns.items():
+        for name, (_, fn) in fns.items():
             t0 = time.perf_counter()
-            fn()
-            best[name] = min(best[name], time.perf_counter() - t0)
-    return {name: n_rays / t for name, t in best.items()}
+            own = fn()
+            seconds = own if isinstance(own, float) else time.perf_counter() - t0
+            best[name] = min(best[name], seconds)
+    return {name: fns[name][0] / t for name, t in best.items()}
 
 
-def _raw_half(scene, o, d, go, done) -> None:
-    """Child of `TwoProcessRaw`: on each `go`, cast its half; a None `go` message means stop."""
-    while go.get() is not None:
-        scene.run(o, d, output=1)
-        done.put(True)
-
-
-class TwoProcessRaw:
-    """Calling it runs raw `scene.run` on half the rays here and the other half in a forked child, at once.
-
-    The upper bound for `embree-mp` on this machine, with no copies or scheduling at all: on shared or
-    hyper-threaded vCPUs it is below 2× one core, and the mp/raw ratio should be read against it.
-    """
-
-    def __init__(self, scene, o: np.ndarray, d: np.ndarray):
-        ctx = mp.get_context("fork")
-        half = len(o) // 2
-        self._scene, self._o, self._d = scene, o[:half], d[:half]
-        self._go, self._done = ctx.SimpleQueue(), ctx.SimpleQueue()
-        self._child = ctx.Process(target=_raw_half, args=(scene, o[half:], d[half:], self._go, self._done))
-        self._child.start()
-
-    def __call__(self) -> None:
-        self._go.put(True)
-        self._scene.run(self._o, self._d, output=1)
-        self._done.get()
-
-    def close(self) -> None:
-        self._go.put(None)
-        self._child.join(timeout=10)
-
-
-def bench_case(cfg: RaycastBench, casters: dict, o: np.ndarray, d: np.ndarray) -> dict[str, float]:
-    """Rates on one ray set: raw `scene.run` on numpy, and each backend from torch tensors."""
+def bench_case(cfg: RaycastBench, casters: dict, mesh, o: np.ndarray, d: np.ndarray) -> dict[str, float]:
+    """Rates on one ray set: raw `scene.run` on numpy, the N-process limit (N raw processes side by
+    side, each casting all the rays; N = embree-mp's processes), and each backend from torch tensors."""
     n = len(o)
     scene = casters["embree"].scene
     ot, dt = torch.from_numpy(o), torch.from_numpy(d)
-    fns = {"raw_embreex": lambda: scene.run(o, d, output=1)}
-    fns.update({name: (lambda c=caster: c.cast(ot, dt)) for name, caster in casters.items()})
-    fns["raw_2proc_ceiling"] = ceiling = TwoProcessRaw(scene, o, d)
+    processes = casters["embree-mp"].num_workers + 1
+    limit, limit_name = RawProcesses(*mesh, o, d, processes), f"raw_{processes}proc_limit"
+    fns = {"raw_embreex": (n, lambda: scene.run(o, d, output=1)), limit_name: (processes * n, limit)}
+    fns.update({name: (n, lambda c=caster: c.cast(ot, dt)) for name, caster in casters.items()})
     try:
-        rates = best_rates(fns, n, cfg.repeats)
+        rates = best_rates(fns, cfg.repeats)
     finally:
-        ceiling.close()
+        limit.close()
     rates["mp_over_raw"] = rates["embree-mp"] / rates["raw_embreex"]
-    rates["ceiling_over_raw"] = rates["raw_2proc_ceiling"] / rates["raw_embreex"]
+    rates["limit_over_raw"] = rates[limit_name] / rates["raw_embreex"]
+    rates["mp_over_limit"] = rates["embree-mp"] / rates[limit_name]
     return rates
 
 
@@ -184,13 +159,13 @@ def main(cfg: RaycastBench) -> None:
         for label, k in (("rays", 1), ("subrays", cfg.sub_rays)):
             o, d = make_rays(vertices, cfg.origins, sub_rays(dirs, k, cfg.ring_deg) if k > 1 else dirs,
                              cfg.seed)
-            rates = bench_case(cfg, casters, o, d)
+            rates = bench_case(cfg, casters, (vertices, faces), o, d)
             result[label] = {"n_rays": len(o), **_format(rates)}
         if cfg.warp and "warp" in available_raycasters():
             o, d = make_rays(vertices, cfg.origins, dirs, cfg.seed)
             warp = make_raycaster("warp", vertices, faces)
             ot, dt = torch.from_numpy(o), torch.from_numpy(d)
-            rate = best_rates({"warp": lambda: warp.cast(ot, dt)}, len(o), cfg.repeats)["warp"]
+            rate = best_rates({"warp": (len(o), lambda: warp.cast(ot, dt))}, cfg.repeats)["warp"]
             result["rays"]["warp_cpu_rays_per_s"] = round(rate)
     finally:
         casters["embree-mp"].close()

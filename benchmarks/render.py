@@ -17,59 +17,16 @@ limit >= 0.9 at K = 1 and K = 7.
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
-import time
 
 import numpy as np
 import torch
-from timing import best_seconds
+from timing import RawProcesses, best_seconds
 
 from hebbvision import load_config
 from hebbvision.render.embree_backend import build_scene
 from hebbvision.render.renderer import make_renderer
 from hebbvision.simulator import Simulator
-
-
-def _raw_process(vertices, faces, o, d, start, finish, times, slot) -> None:
-    """Child of `RawProcesses`: its own scene; per round wait at `start`, cast all rays, log the times."""
-    scene = build_scene(vertices, faces)
-    scene.run(o[:1024], d[:1024], output=1)  # warm
-    while True:
-        start.wait()
-        if times[2 * slot] < 0:  # told to stop
-            return
-        t0 = time.perf_counter()
-        scene.run(o, d, output=1)
-        times[2 * slot], times[2 * slot + 1] = t0, time.perf_counter()
-        finish.wait()
-
-
-class RawProcesses:
-    """Calling it runs `scene.run` on all the rays in each of N forked processes at once and returns
-    the wall interval from the first start to the last end (perf_counter is one clock for all)."""
-
-    def __init__(self, world, o: np.ndarray, d: np.ndarray, n: int):
-        ctx = mp.get_context("fork")
-        self.n = n
-        self._start, self._finish = ctx.Barrier(n + 1), ctx.Barrier(n + 1)
-        self._times = ctx.RawArray("d", 2 * n)
-        args = (world.vertices, world.faces, o, d, self._start, self._finish, self._times)
-        self._procs = [ctx.Process(target=_raw_process, args=(*args, i), daemon=True) for i in range(n)]
-        for p in self._procs:
-            p.start()
-
-    def __call__(self) -> float:
-        self._start.wait()
-        self._finish.wait()
-        t = np.frombuffer(self._times, np.float64)
-        return float(t[1::2].max() - t[0::2].min())
-
-    def close(self) -> None:
-        self._times[0::2] = [-1.0] * self.n
-        self._start.wait()
-        for p in self._procs:
-            p.join(timeout=10)
 
 
 def case(world, eye, rot, pos, k: int, rounds: int = 6) -> dict:
@@ -85,7 +42,7 @@ def case(world, eye, rot, pos, k: int, rounds: int = 6) -> dict:
     o = np.ascontiguousarray(origins.numpy(), dtype=np.float32)
     d = np.ascontiguousarray(dirs.numpy(), dtype=np.float32)
     scene = build_scene(world.vertices, world.faces)
-    limit = RawProcesses(world, o, d, processes)
+    limit = RawProcesses(world.vertices, world.faces, o, d, processes)
     contenders = {
         "raw": (len(o), lambda: best_seconds(lambda: scene.run(o, d, output=1), repeats=1)),
         "limit": (processes * len(o), lambda: [limit(), limit()][1]),  # warm-up + timed, as the others
