@@ -149,9 +149,10 @@ def test_registry(scene):
         make_raycaster("no-such-backend", *scene)
 
 
-def test_embree_mp_is_bit_identical_to_embree(scene, rays):
+@pytest.mark.parametrize("share_scene", [True, False], ids=["inherited-scene", "own-scene"])
+def test_embree_mp_is_bit_identical_to_embree(scene, rays, share_scene):
     single = make_raycaster("embree", *scene)
-    with make_raycaster("embree-mp", *scene, **MP_OPTIONS) as mp_caster:
+    with make_raycaster("embree-mp", *scene, **MP_OPTIONS, share_scene=share_scene) as mp_caster:
         # a small cast then a larger one: the second grows the shared ray buffer under the workers
         for n in (1500, len(rays[0])):
             a, b = single.cast(rays[0][:n], rays[1][:n]), mp_caster.cast(rays[0][:n], rays[1][:n])

@@ -92,9 +92,11 @@ def hits_from_numpy(t: np.ndarray, face: np.ndarray, bary: np.ndarray, device: t
     )
 
 
-def scene_state(vertices: np.ndarray, faces: np.ndarray, robust: bool = False) -> dict:
-    """A pool worker's state: ``{"scene": its own committed EmbreeScene}`` (``WorkerPool`` setup)."""
-    return {"scene": build_scene(vertices, faces, robust=robust)}
+def scene_state(vertices: np.ndarray, faces: np.ndarray, robust: bool = False, inherited=None) -> dict:
+    """A pool worker's state (``WorkerPool`` setup): ``{"scene": a committed EmbreeScene}``, the
+    parent's own ``inherited`` through fork if given (its BVH pages stay shared copy-on-write: casting
+    only reads them), else one built here from the mesh."""
+    return {"scene": inherited if inherited is not None else build_scene(vertices, faces, robust=robust)}
 
 
 class EmbreeRayCaster(RayCasterBase):
@@ -179,9 +181,13 @@ class ParallelEmbreeRayCaster(RayCasterBase):
     """(R, 3) rays → `Hits`, Embree on `num_workers` worker processes plus the calling one.
 
     Not thread-safe: one cast at a time per caster. Casts below `min_parallel_rays` stay in-process,
-    where the round trip to the workers would cost more than it saves. Workers start on the first
-    large cast and stop on `close()`, on context-manager exit, when the caster is garbage-collected and
-    at interpreter exit (`weakref.finalize`); after a failed cast the next one starts them afresh.
+    where the round trip to the workers would cost more than it saves. ``share_scene`` (fork only):
+    the workers cast through the parent's scene, inherited copy-on-write, so every process reads one
+    physical copy of the BVH (less cache and memory traffic on shared-cache cores); else each builds
+    its own from a shared-memory copy of the mesh (always with spawn: a scene does not pickle).
+    Workers start on the first large cast and stop on `close()`, on context-manager exit, when the
+    caster is garbage-collected and at interpreter exit (`weakref.finalize`); after a failed cast the
+    next one starts them afresh.
     """
 
     def __init__(
@@ -195,11 +201,13 @@ class ParallelEmbreeRayCaster(RayCasterBase):
         chunk_rays: int = 8192,
         min_parallel_rays: int = 32768,
         robust: bool = False,
+        share_scene: bool = True,
     ):
         if num_workers is None:
             num_workers = max(0, len(os.sched_getaffinity(0)) - 1)
         self.num_workers, self.start_method, self.timeout = num_workers, start_method, timeout
         self.chunk_rays, self.min_parallel_rays, self.robust = chunk_rays, min_parallel_rays, robust
+        self.share_scene = share_scene and start_method == "fork"
         self._mesh = {"vertices": vertices, "faces": faces}
         self._local = EmbreeRayCaster(vertices, faces, robust=robust)  # the parent's own share
         self.scene = self._local.scene
@@ -218,7 +226,7 @@ class ParallelEmbreeRayCaster(RayCasterBase):
                 scene_state,
                 self._mesh,
                 self.num_workers,
-                options={"robust": self.robust},
+                options={"robust": self.robust, "inherited": self.scene if self.share_scene else None},
                 start_method=self.start_method,
                 timeout=self.timeout,
                 name="hebbvision-embree-worker",
