@@ -1,0 +1,59 @@
+"""The generic worker pool (render/pool.py): setup from shared arrays, one job protocol with a shared
+chunk counter, put, and failures that close the pool instead of hanging it."""
+
+import multiprocessing
+import os
+
+import numpy as np
+import pytest
+
+from hebbvision.render.pool import WorkerPool, next_chunk
+
+
+def _setup(a: np.ndarray, b: np.ndarray, scale: float = 1.0) -> dict:
+    return {"total": float(a.sum() + b.sum()) * scale, "pid": os.getpid()}
+
+
+def _take_chunks(state, buf, counter, n_chunks: int):
+    """Claim chunks off the counter; write each chunk's claimer into the shared block."""
+    owner = np.ndarray((n_chunks,), np.int64, buffer=buf)
+    mine = []
+    while (k := next_chunk(counter)) < n_chunks:
+        owner[k] = state["pid"]
+        mine.append(k)
+    return state["total"], state.get("key"), mine
+
+
+def _fail(state, buf, counter):
+    raise ValueError("boom")
+
+
+@pytest.fixture
+def pool():
+    arrays = {"a": np.arange(5, dtype=np.float32), "b": np.ones((2, 3), np.int32)}
+    p = WorkerPool(_setup, arrays, 2, options={"scale": 2.0}, timeout=20.0, name="test-pool")
+    yield p
+    p.close()
+
+
+def test_every_process_runs_the_job_and_the_chunks_are_shared_out(pool):
+    pool.put("key", "value")
+    buf = pool.block("owners", 8 * 64)
+    results = pool.run(_take_chunks, "owners", 64, local={"total": -1.0, "pid": os.getpid()})
+    assert results[0][0] == -1.0  # this process's own state
+    assert [r[:2] for r in results[1:]] == [(32.0, "value")] * 2  # (0+..+4 + 6) * 2, and the put value
+    claimed = sorted(k for _, _, mine in results for k in mine)
+    assert claimed == list(range(64))  # every chunk exactly once
+    owners = np.ndarray((64,), np.int64, buffer=buf)
+    assert set(owners) <= {os.getpid(), *(p.pid for p in pool.procs)}
+    del owners
+    # a grown block reaches the workers under its new name
+    pool.block("owners", 8 * 5000)
+    assert sorted(k for r in pool.run(_take_chunks, "owners", 5000)[1:] for k in r[2]) == list(range(5000))
+
+
+def test_a_failing_job_raises_and_closes_the_pool(pool):
+    with pytest.raises(RuntimeError, match=r"test-pool: worker . failed:(.|\n)*ValueError: boom"):
+        pool.run(_fail, None)
+    assert pool.closed and multiprocessing.active_children() == []
+    pool.close()  # idempotent
