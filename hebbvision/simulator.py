@@ -21,7 +21,7 @@ from .dynamics import BodyParams, BodyState, RigidBody
 from .eye import Eye, eye_from_config, fibonacci
 from .geometry import matrix_to_quat, random_rotations
 from .optics import make_filter, quantize_8bit, shot_noise
-from .render.renderer import EyeRenderer
+from .render.renderer import make_renderer
 from .scenes import World, world_from_config
 
 __all__ = ["Goal", "NoFreePoseError", "Observation", "Simulator"]
@@ -93,7 +93,7 @@ class Simulator:
             else {"num_workers": cfg.render.workers}
         )
         self.world = world
-        self.renderer = EyeRenderer(
+        self.renderer = make_renderer(
             world,
             self.eye,
             cfg.optics.subrays,

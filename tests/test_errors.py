@@ -272,8 +272,8 @@ def test_checkpoint_metadata_that_is_not_ours_is_named(capsys, tmp_path, metadat
             ["defines the learned statistics", "bootstrap.torque_std (4e-12 in the checkpoint, 8e-12 now)"],
         ),
         (
-            ["--world.name", "house", "--bootstrap.normalization", "none"],
-            ["world.name ('forest' in the checkpoint, 'house' now)", "bootstrap.normalization"],
+            ["--world.name", "house", "--run.seed", "5"],
+            ["world.name ('forest' in the checkpoint, 'house' now)", "run.seed (0 in the checkpoint, 5 now)"],
         ),
         (["--eye.subdivisions", "2"], ["eye.subdivisions (1 in the checkpoint, 2 now)"]),
         (["--run.seed", "5"], ["run.seed (0 in the checkpoint, 5 now)"]),
