@@ -25,7 +25,7 @@ from . import __version__
 from .atomic import atomic_path
 from .config import Config, ConfigError, config_from_yaml
 from .control import learned_controller
-from .eye import eye_from_config
+from .eye_faults import eye_from_config
 
 __all__ = [
     "FORMAT",
@@ -152,14 +152,20 @@ def checkpoint_config(path: str | os.PathLike, meta: dict, sections: tuple[str, 
 
 
 def load_controller(
-    path: str | os.PathLike, eye=None, device: str | torch.device = "cpu", precision: str | None = None
+    path: str | os.PathLike,
+    eye=None,
+    device: str | torch.device = "cpu",
+    precision: str | None = None,
+    allow_other_faults: bool = False,
 ):
     """The ready controller module of a checkpoint (any kind: hebbian or backprop).
 
     ``eye``: the eye it will see through; if given, its identity must be the checkpoint's (same
-    directions in the same order), else the error names both. Without it the check is skipped.
-    ``precision``: "auto", "float32" or "bfloat16" for the contraction (default: the stored
-    control.precision; "auto" is resolved for ``device`` when the law is built).
+    directions in the same order, the same faults), else the error names both. Without it the check is
+    skipped. ``allow_other_faults``: accept an eye of the same nominal map whose faults differ (an eye
+    damaged, or repaired, after learning). ``precision``: "auto", "float32" or "bfloat16" for the
+    contraction (default: the stored control.precision; "auto" is resolved for ``device`` when the law is
+    built).
     """
     tensors, meta = load_checkpoint(path)
     require_meta(path, meta, CONTROLLER_META)
@@ -170,6 +176,9 @@ def load_controller(
     if precision is not None:
         cfg = dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, precision=precision))
     if eye is not None and eye.identity() != meta["eye_identity"]:
+        _check_faults(path, meta, eye, allow_other_faults)
+        if allow_other_faults:
+            return _controller(path, tensors, meta, cfg, device)
         raise CheckpointError(
             f"{path} was learned with eye {meta['eye_name']!r} (identity {meta['eye_identity'][:12]}…, "
             f"n = {meta['n']}), but the eye given is {eye.name!r} (identity {eye.identity()[:12]}…, "
@@ -178,6 +187,38 @@ def load_controller(
             "again for this eye, or pass the eye from the checkpoint's config "
             "(hebbvision.checkpoint.eye_from_checkpoint)"
         )
+    return _controller(path, tensors, meta, cfg, device)
+
+
+def _faults_text(faults) -> str:
+    if not faults:
+        return "no faults"
+    return "faults " + ", ".join(f"{kind} {level:g} (seed {seed})" for kind, level, seed in faults)
+
+
+def _check_faults(path, meta: dict, eye, allow: bool) -> None:
+    """CheckpointError for an eye of the checkpoint's nominal map whose faults differ, unless ``allow``;
+    an eye of another map falls through to the identity error (or is refused here when ``allow``)."""
+    nominal = meta.get("eye_nominal_identity", meta["eye_identity"])
+    if eye.nominal_identity() != nominal:
+        if allow:
+            raise CheckpointError(
+                f"{path} was learned with eye {meta['eye_name']!r} (n = {meta['n']}), another nominal map "
+                f"than the eye given ({eye.name!r}, n = {eye.n}): other faults are allowed, not another map"
+            )
+        return
+    learned = [tuple(f) for f in meta.get("eye_faults", [])]
+    if not allow:
+        raise CheckpointError(
+            f"{path} was learned with eye {meta['eye_name']!r} with {_faults_text(learned)}, but the eye "
+            f"given has {_faults_text(eye.faults)} (identity {eye.identity()[:12]}…, the checkpoint's "
+            f"{meta['eye_identity'][:12]}…): a learned tensor fits the true eye it was learned with; set "
+            "eye.faults as the checkpoint's config does, or fly it through this eye anyway (damage after "
+            "learning) with --eval.allow_other_faults true"
+        )
+
+
+def _controller(path, tensors: dict, meta: dict, cfg: Config, device):
     ctrl = learned_controller(
         tensors["A"],
         tensors["B"],

@@ -21,7 +21,17 @@ from scipy.spatial import Delaunay, cKDTree
 from . import eye_operators as ops
 from .config import EyeConfig
 
-__all__ = ["Eye", "EyeError", "available_eyes", "eye_from_config", "get_eye", "make_eye", "register_eye"]
+__all__ = [
+    "Eye",
+    "EyeError",
+    "SensorFaults",
+    "available_eyes",
+    "get_eye",
+    "make_eye",
+    "map_from_config",
+    "register_eye",
+    "write_compoundray",
+]
 
 class EyeError(ValueError):
     """An eye that cannot be built (an unknown name, an eye file that is missing or malformed, directions
@@ -30,6 +40,40 @@ class EyeError(ValueError):
 
 FSEE_FWHM_FACTOR = 1.1
 """fsee: Gaussian acceptance FWHM Δρ = 1.1 × the mean interommatidial angle."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SensorFaults:
+    """Per-ommatidium photoreceptor faults of a true eye (``hebbvision.eye_faults``), applied where the
+    photoreceptor output is formed: ``y -> gain y + offset``, then ``stuck_value`` where ``stuck``."""
+
+    gain: torch.Tensor
+    """(n,) float64 multiplicative gain (vignetting; 1 = none)."""
+    offset: torch.Tensor
+    """(n,) float64 additive offset, luminance (fixed-pattern noise; 0 = none)."""
+    stuck: torch.Tensor
+    """(n,) bool: the ommatidium reports ``stuck_value`` whatever it sees (dead: 0)."""
+    stuck_value: torch.Tensor
+    """(n,) float64 the constant a stuck ommatidium reports."""
+
+    def apply(self, y: torch.Tensor) -> torch.Tensor:
+        """(..., n) luminance -> what the faulty photoreceptors make of it, in y's dtype and device."""
+        gain, offset = self.gain.to(y), self.offset.to(y)
+        out = y * gain + offset
+        return torch.where(self.stuck.to(y.device), self.stuck_value.to(y), out)
+
+    def select(self, index: torch.Tensor) -> SensorFaults:
+        """The faults of the ommatidia ``index`` (n,) in that order (a permuted eye)."""
+        return SensorFaults(*(t[index.to(t.device)] for t in self.tensors()))
+
+    def tensors(self) -> tuple[torch.Tensor, ...]:
+        return self.gain, self.offset, self.stuck, self.stuck_value
+
+    def to(self, device=None, dtype=None) -> SensorFaults:
+        gain, offset, stuck, value = self.tensors()
+        return SensorFaults(
+            gain.to(device, dtype), offset.to(device, dtype), stuck.to(device), value.to(device, dtype)
+        )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -47,6 +91,13 @@ class Eye:
     """(n,) float64 radians, full width at half maximum of the Gaussian acceptance."""
     permutation: torch.Tensor | None = None
     """(n,) int64 for a permuted copy: new[i] = original[permutation[i]]; None for the original order."""
+    sensor: SensorFaults | None = None
+    """Photoreceptor faults (gain, offset, dead or stuck ommatidia) of a faulty true eye; None: none."""
+    faults: tuple[tuple[str, float, int], ...] = ()
+    """(kind, level, seed) of each fault applied to the nominal map (``eye_faults.apply_faults``)."""
+    nominal: Eye | None = None
+    """A faulty true eye's nominal map (what an uncalibrated engineer believes the eye is); None for an
+    eye without faults, which is its own nominal map."""
     _cache: dict = dataclasses.field(default_factory=dict, init=False, repr=False)
 
     @property
@@ -60,8 +111,21 @@ class Eye:
         Computed from the directions as stored, so a float32 copy (`to(dtype=...)`) has its own identity.
         """
         digest = hashlib.sha256(str(self.n).encode())
-        digest.update(self.directions.detach().to("cpu", torch.float64).contiguous().numpy().tobytes())
+        digest.update(_bytes(self.directions))
+        if self.faults:  # the faults change what the eye reports, not only where it looks
+            digest.update(repr(self.faults).encode())
+            digest.update(_bytes(self.acceptance_fwhm))
+            for t in self.sensor.tensors() if self.sensor is not None else ():
+                digest.update(_bytes(t))
         return digest.hexdigest()
+
+    def nominal_identity(self) -> str:
+        """The identity of the nominal map (this eye's own for an eye without faults)."""
+        return (self.nominal or self).identity()
+
+    def nominal_map(self) -> Eye:
+        """The nominal map: what the known-geometry laws of an uncalibrated engineer are built from."""
+        return self.nominal or self
 
     def identity_set(self) -> str:
         """sha256 hex of the directions sorted lexicographically: the same for every ordering."""
@@ -85,6 +149,9 @@ class Eye:
             neighbors=torch.from_numpy(edges).to(device),
             acceptance_fwhm=self.acceptance_fwhm[perm.to(device)],
             permutation=composed.to(device),
+            sensor=None if self.sensor is None else self.sensor.select(perm),
+            faults=self.faults,
+            nominal=None if self.nominal is None else self.nominal.permuted(seed),  # the same order
         )
 
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> Eye:
@@ -102,6 +169,8 @@ class Eye:
             neighbors=move(self.neighbors, False),
             acceptance_fwhm=move(self.acceptance_fwhm, True),
             permutation=move(self.permutation, False),
+            sensor=None if self.sensor is None else self.sensor.to(device, dtype),
+            nominal=None if self.nominal is None else self.nominal.to(device, dtype),
         )
 
     def neighbor_angles(self) -> torch.Tensor:
@@ -147,6 +216,13 @@ class Eye:
     def rotation(self, y: torch.Tensor) -> torch.Tensor:
         """(..., n, 3) Sy = s × ∇y for images y (..., n), in y's dtype and device."""
         return ops.apply_operator(self._flat("rot", y.dtype, y.device), y)
+
+
+def _bytes(t: torch.Tensor) -> bytes:
+    """The float64 (bool: uint8) bytes of a tensor on the CPU: what identities hash."""
+    t = t.detach().cpu()
+    t = t.to(torch.uint8) if t.dtype == torch.bool else t.to(torch.float64)
+    return t.contiguous().numpy().tobytes()
 
 
 def make_eye(
@@ -223,18 +299,18 @@ def get_eye(name: str, **kwargs) -> Eye:
     return _REGISTRY[name](**kwargs)
 
 
-def eye_from_config(eye: EyeConfig) -> Eye:
-    """The eye of an ``eye`` config section: the registered map with its options, permuted if
-    ``permute_seed`` is set (the uncalibrated eye)."""
+def map_from_config(eye: EyeConfig) -> Eye:
+    """The registered eye map of an ``eye`` config section with its options, in its own order and
+    without faults (``hebbvision.eye_faults.eye_from_config`` applies both)."""
     options = {
         "icosphere": {"subdivisions": eye.subdivisions},
         "fibonacci": {"n": eye.n},
         "pinhole": {"width": eye.width, "height": eye.height, "fov_deg": eye.fov_deg},
         "csv": {"path": eye.path},
         "compoundray": {"path": eye.path},
+        "irregular": {"n": eye.n, "seed": eye.map_seed},
     }.get(eye.name, {})
-    built = get_eye(eye.name, **options)
-    return built if eye.permute_seed is None else built.permuted(eye.permute_seed)
+    return get_eye(eye.name, **options)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -280,6 +356,33 @@ def icosphere(subdivisions: int = 3) -> Eye:
 def fibonacci(n: int = 1398) -> Eye:
     """n near-uniform directions on a golden-angle (Fibonacci) spiral."""
     return make_eye(f"fibonacci{n}", ops.fibonacci_sphere(n))
+
+
+@register_eye("irregular")
+def irregular(n: int = 300, seed: int = 0, squeeze: float = 0.5) -> Eye:
+    """n irregular directions, denser in front: a Fibonacci spiral whose polar angle from +X is warped to
+    theta - squeeze sin(theta) (about 9x the density in front as behind for squeeze 0.5) and jittered by
+    0.3 of the local spacing (seeded); the FWHM follows the local spacing (fsee's 1.1x)."""
+    d = ops.fibonacci_sphere(n)[:, [2, 0, 1]]  # the spiral's pole on +X
+    theta = np.arccos(np.clip(d[:, 0], -1.0, 1.0))
+    warped = theta - squeeze * np.sin(theta)
+    side = d[:, 1:] / np.maximum(np.linalg.norm(d[:, 1:], axis=1, keepdims=True), 1e-12)
+    d = np.concatenate([np.cos(warped)[:, None], np.sin(warped)[:, None] * side], axis=1)
+    spacing = ops.mean_neighbor_angles(d, ops.delaunay_edges(d))
+    e1, e2 = ops.tangent_basis(d)
+    offsets = np.random.default_rng(seed).normal(size=(n, 2)) * 0.3 * spacing[:, None]
+    d = d + offsets[:, :1] * e1 + offsets[:, 1:] * e2
+    return make_eye(f"irregular{n}", d / np.linalg.norm(d, axis=1, keepdims=True))
+
+
+def write_compoundray(eye: Eye, path: str | Path) -> Path:
+    """Write ``eye`` as a CompoundRay ``.eye`` file (position 0, direction, acceptance FWHM in radians,
+    focal offset 0; one ommatidium per line), the format ``compoundray_eye`` reads."""
+    d = eye.directions.detach().cpu().double().numpy()
+    fwhm = eye.acceptance_fwhm.detach().cpu().double().numpy()
+    lines = [f"0 0 0 {x:.12g} {y:.12g} {z:.12g} {a:.12g} 0" for (x, y, z), a in zip(d, fwhm)]
+    Path(path).write_text("\n".join(lines) + "\n")
+    return Path(path)
 
 
 def _rectangle_solid_angle(f: float, y0, y1, z0, z1):

@@ -13,6 +13,7 @@ from scipy.special import erf
 from hebbvision.eye import Eye
 
 __all__ = [
+    "DivisiveAdaptation",
     "IdentityFilter",
     "LogNormalFilter",
     "LowPassFilter",
@@ -179,6 +180,36 @@ def make_filter(kind: str, dt: float, **params) -> torch.nn.Module:
     if kind not in _FILTERS:
         raise ValueError(f"unknown filter {kind!r}; available: {', '.join(available_filters())}")
     return _FILTERS[kind](dt, **params)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Light adaptation
+# ---------------------------------------------------------------------------------------------------
+class DivisiveAdaptation(torch.nn.Module):
+    """(B, n) -> (B, n) divisive normalization by a running mean luminance (photoreceptor light
+    adaptation): ``level * y / m``, m the low-pass (time constant ``tau``, exact discretisation) of each
+    image's mean over the ommatidia. A global illumination gain g scales y and m alike, so once adapted
+    (a few tau) the output does not depend on g. ``reset(y0)`` starts adapted to y0."""
+
+    def __init__(self, dt: float, tau: float, level: float):
+        super().__init__()
+        self.a, self.level = math.exp(-dt / tau), level
+        self._mean: torch.Tensor | None = None  # (B, 1)
+
+    @staticmethod
+    def _image_mean(y: torch.Tensor) -> torch.Tensor:
+        return y.mean(-1, keepdim=True).clamp_min(1e-6)  # a black view: no division by zero
+
+    def reset(self, y0: torch.Tensor) -> None:
+        """Adapted to y0 (B, n): the running mean is its mean."""
+        self._mean = self._image_mean(y0.detach()).clone()
+
+    def forward(self, y: torch.Tensor) -> torch.Tensor:
+        """(B, n) the adapted image after one step driven by y (B, n)."""
+        if self._mean is None or self._mean.shape[0] != y.shape[0]:
+            self.reset(y)
+        self._mean = self.a * self._mean + (1.0 - self.a) * self._image_mean(y)
+        return self.level * y / self._mean
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -5,9 +5,11 @@
     obs = sim.reset(*sim.random_free_poses(256))       # bodies at rest, clear of every surface
     obs = sim.step(tau, f)                             # (B, 3) body-frame torque and force
 
-Each step renders what every eye sees, passes it through the photoreceptor filter, quantizes it to
-8 bits (optionally adds shot noise), and estimates ``y_dot`` as the paper does: the finite difference
-``(y(t) - y(t - dt)) / dt`` of what the eye reports.
+Each step renders what every eye sees under the scene's illumination (``Lighting``: a global gain,
+offset and a slow ramp of the gain), applies the true eye's photoreceptor faults (``eye.sensor``: gain,
+offset, dead or stuck ommatidia), the light adaptation (``optics.adaptation``), the photoreceptor
+filter, quantizes to 8 bits (optionally adds shot noise), and estimates ``y_dot`` as the paper does: the
+finite difference ``(y(t) - y(t - dt)) / dt`` of what the eye reports.
 """
 
 from __future__ import annotations
@@ -18,13 +20,14 @@ import torch
 
 from .config import Config
 from .dynamics import BodyParams, BodyState, RigidBody
-from .eye import Eye, eye_from_config, fibonacci
+from .eye import Eye, fibonacci
+from .eye_faults import eye_from_config
 from .geometry import matrix_to_quat, random_rotations
-from .optics import make_filter, quantize_8bit, shot_noise
+from .optics import DivisiveAdaptation, make_filter, quantize_8bit, shot_noise
 from .render.renderer import EyeRenderer
 from .scenes import World, world_from_config
 
-__all__ = ["Goal", "NoFreePoseError", "Observation", "Simulator"]
+__all__ = ["Goal", "Lighting", "NoFreePoseError", "Observation", "Simulator"]
 
 
 class NoFreePoseError(RuntimeError):
@@ -57,11 +60,29 @@ class Goal:
     position: torch.Tensor
 
 
-class Simulator:
-    """B flies in one world, seen through one eye; device and dtype from ``cfg.run``."""
+@dataclass(frozen=True)
+class Lighting:
+    """A global change of the scene's illumination: luminance ``(gain + ramp t) y + offset`` (clamped at
+    0), t the time since the bodies' reset, s. The default is the world as rendered."""
 
-    def __init__(self, cfg: Config, world=None, eye: Eye | None = None):
+    gain: float = 1.0
+    offset: float = 0.0
+    ramp: float = 0.0
+    """Change of the gain per second during a run (a slow change of the light in flight)."""
+
+    def apply(self, y: torch.Tensor, t: float) -> torch.Tensor:
+        if (self.gain, self.offset, self.ramp) == (1.0, 0.0, 0.0):
+            return y
+        return ((self.gain + self.ramp * t) * y + self.offset).clamp_min(0.0)
+
+
+class Simulator:
+    """B flies in one world, seen through one eye (the true eye: ``eye.sensor`` faults included) under
+    ``lighting``; device and dtype from ``cfg.run``."""
+
+    def __init__(self, cfg: Config, world=None, eye: Eye | None = None, lighting: Lighting | None = None):
         self.cfg = cfg
+        self.lighting = lighting or Lighting()
         self.device = torch.device(cfg.run.device)
         self.dtype = getattr(torch, cfg.run.dtype)
         self.eye = eye if eye is not None else eye_from_config(cfg.eye)
@@ -78,6 +99,8 @@ class Simulator:
         self.state: BodyState | None = None
         self._y: torch.Tensor | None = None
         self._filter = None
+        self._adaptation = None
+        self._steps = 0  # since the last reset: the lighting ramp's clock
 
     def set_world(self, world: World) -> None:
         """Fly in ``world`` from now on (the renderer is rebuilt; call reset next). A no-op when it is the
@@ -141,9 +164,16 @@ class Simulator:
         )
 
     # ---- images --------------------------------------------------------------------------------
+    def _received(self, y: torch.Tensor, adaptation) -> torch.Tensor:
+        """The photoreceptors' input: the rendered ``y`` lit, through the faulty sensor, adapted."""
+        y = self.lighting.apply(y, self._steps * self.dt)
+        if self.eye.sensor is not None:
+            y = self.eye.sensor.apply(y)
+        return y if adaptation is None else adaptation(y)
+
     def _report(self, y: torch.Tensor) -> torch.Tensor:
-        """What the photoreceptors report: filtered, then quantized, then noisy."""
-        out = self._filter(y)
+        """What the photoreceptors report: received, filtered, then quantized, then noisy."""
+        out = self._filter(self._received(y, self._adaptation))
         if self.cfg.optics.quantize:
             out = quantize_8bit(out)
         if self.cfg.optics.shot_noise_photons > 0:
@@ -158,14 +188,24 @@ class Simulator:
         }.get(o.filter, {})
         return make_filter(o.filter, self.dt, **params)
 
+    def _new_adaptation(self):
+        o = self.cfg.optics
+        if o.adaptation == "none":
+            return None
+        return DivisiveAdaptation(self.dt, o.adaptation_tau, o.adaptation_level)
+
     def goal(self, rotation: torch.Tensor | None = None, position: torch.Tensor | None = None) -> Goal:
         """The goal image at a pose (default: the world's goal position, identity attitude), as the eye
-        reports it after resting there (the filter's steady state is its input); no noise."""
+        reports it after resting there (adapted, and the filter's steady state is its input) in the light
+        at the start of a run; no noise."""
         r = torch.eye(3, dtype=self.dtype, device=self.device) if rotation is None else rotation
         p = torch.as_tensor(self.world.goal_position if position is None else position)
         p = p.to(self.device, self.dtype)
         view = self.renderer.render(r[None], p[None])
-        y = quantize_8bit(view.y[0]) if self.cfg.optics.quantize else view.y[0]
+        steps, self._steps = self._steps, 0
+        y = self._received(view.y, self._new_adaptation())[0]
+        self._steps = steps
+        y = quantize_8bit(y) if self.cfg.optics.quantize else y
         return Goal(y=y, mu=view.mu[0], rotation=r, position=p)
 
     def reset(
@@ -185,8 +225,8 @@ class Simulator:
         moving = {k: x.to(self.device, self.dtype) for k, x in (("omega", omega), ("v", v)) if x is not None}
         self.state = state.replace(**moving) if moving else state
         view = self.renderer.render(self.state.rotation, self.state.p, nearness)
-        self._filter = self._new_filter()
-        self._filter.reset(view.y)
+        self._steps = 0
+        self._filter, self._adaptation = self._new_filter(), self._new_adaptation()  # start at steady state
         self._y = self._report(view.y)
         return Observation(self._y, torch.zeros_like(self._y), view.mu, self.state)
 
@@ -201,6 +241,7 @@ class Simulator:
         else:
             self.state = self.body.step_velocity(self.state, a, b)
         view = self.renderer.render(self.state.rotation, self.state.p, nearness)
+        self._steps += 1
         y = self._report(view.y)
         y_dot = (y - self._y) / self.dt
         self._y = y

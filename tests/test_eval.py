@@ -29,7 +29,7 @@ from hebbvision.evaluation import (
     wilson_interval,
 )
 from hebbvision.evaluation.stats import mcnemar_exact, median_all, paired_tests
-from hebbvision.eye import eye_from_config
+from hebbvision.eye_faults import eye_from_config
 from hebbvision.geometry import DEG, rotation_distance
 from hebbvision.programs.cli import eval_main
 from hebbvision.programs.evaluate import evaluate

@@ -65,6 +65,21 @@ class EvalConfig:
     """Stop a run when the body leaves the world's flight box (a failure; no further simulation needed)."""
     goal_position: list[float] | None = None
     """World-frame goal [x, y, z], m (default: the world's own; a mesh's is its bounding-box centre)."""
+    known_geometry_eye: Literal["nominal", "true"] = "nominal"
+    """Which map the known-geometry laws (pd, photometric, ...) are built from when eye.faults are set:
+    nominal (what an uncalibrated engineer believes the eye is) or true (the calibrated oracle: the true
+    axes and acceptance, dead and stuck ommatidia left out, gains and offsets undone)."""
+    allow_other_faults: bool = False
+    """Fly a checkpoint through an eye of its nominal map with other faults than it was learned with
+    (damage after learning); otherwise such a checkpoint is refused."""
+    light_gain: float = 1.0
+    """Flight lighting: global illumination gain (luminance x gain; 1: the world as learned in)."""
+    light_offset: float = 0.0
+    """Flight lighting: added to every luminance (clamped at 0)."""
+    light_ramp: float = 0.0
+    """Flight lighting: change of the gain per second during each run (a slow ramp; 0: constant)."""
+    sky_luminance: float | None = None
+    """Flight lighting: luminance of the sky (rays that hit nothing); None: the world's own."""
 
     def __post_init__(self):
         require("controllers", self.controllers, len(self.controllers) >= 1, "at least one controller")
@@ -137,6 +152,17 @@ class EvalConfig:
             self.certificate,
             self.certificate or self.gains != "matched",
             "true when eval.gains = matched (matching needs the linearization)",
+        )
+        require("light_gain", self.light_gain, self.light_gain > 0, "a gain > 0")
+        require("light_offset", self.light_offset, -1 <= self.light_offset <= 1, "an offset in [-1, 1]")
+        end = self.light_gain + self.light_ramp * self.duration
+        allowed = f"a ramp that keeps the gain > 0 over the run (it ends at {end:g})"
+        require("light_ramp", self.light_ramp, end > 0, allowed)
+        require(
+            "sky_luminance",
+            self.sky_luminance,
+            self.sky_luminance is None or 0 <= self.sky_luminance <= 1,
+            "None or a luminance in [0, 1]",
         )
         require(
             "goal_position",

@@ -4,17 +4,18 @@ control law (one dataclass each; every field has a one-line docstring that ``--h
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Literal
 
 import torch
 
-from .base import require, symmetric_positive_definite
+from .base import ConfigError, require, symmetric_positive_definite
 
 __all__ = [
     "ControlConfig",
     "DynamicsConfig",
     "EyeConfig",
+    "FaultConfig",
     "OpticsConfig",
     "RenderConfig",
     "RunConfig",
@@ -80,16 +81,68 @@ class DynamicsConfig:
         return torch.diag(vals) if vals.numel() == 3 else vals.reshape(3, 3)
 
 
+FAULT_KINDS = ("jitter", "mirror", "acceptance", "gain", "offset", "dead", "stuck")
+"""Eye faults (``hebbvision.eye_faults``): geometry (jitter, mirror, acceptance) and sensor (the rest)."""
+
+_FAULT_LEVELS = {  # kind: (largest level, what the level is)
+    "jitter": (45.0, "a direction jitter sigma in [0, 45] deg (per tangent axis)"),
+    "mirror": (20.0, "a mirror warp's RMS displacement in [0, 20] deg (beyond, the warp folds)"),
+    "acceptance": (2.0, "an acceptance-FWHM spread sigma in [0, 2] (of ln FWHM)"),
+    "gain": (2.0, "a gain spread sigma in [0, 2] (of ln gain)"),
+    "offset": (1.0, "an offset sigma in [0, 1] (luminance units)"),
+}
+
+
+@dataclass
+class FaultConfig:
+    """One eye fault: what differs between the eye the engineer believes in (the nominal map) and the
+    true eye. Geometry: ``jitter`` (every axis moved by an isotropic Gaussian tangent offset of sigma
+    ``level`` deg per axis), ``mirror`` (a smooth random warp of the axes, RMS displacement ``level`` deg),
+    ``acceptance`` (each FWHM times exp(level z)); sensor: ``gain`` (each output times exp(level z):
+    vignetting), ``offset`` (plus level z luminance: fixed-pattern noise), ``dead`` (a fraction ``level``
+    of the ommatidia report 0), ``stuck`` (a fraction reports a constant in [0, 1])."""
+
+    kind: Literal["jitter", "mirror", "acceptance", "gain", "offset", "dead", "stuck"]
+    """jitter, mirror, acceptance (geometry and optics); gain, offset, dead, stuck (sensor)."""
+    level: float = 0.0
+    """jitter, mirror: deg; acceptance, gain: sigma of the log; offset: luminance; dead, stuck: fraction."""
+    seed: int = 0
+    """Seed of this fault's random draw (the same kind, level and seed: the same eye)."""
+
+    def check(self, key: str) -> None:
+        """ConfigError naming ``key`` (e.g. ``faults[1]``) for an impossible level or seed."""
+        if self.kind in ("dead", "stuck"):
+            ok, allowed = 0 <= self.level < 1, f"a fraction of {self.kind} ommatidia in [0, 1)"
+        else:
+            top, allowed = _FAULT_LEVELS[self.kind]
+            ok = 0 <= self.level <= top
+        require(f"{key}.level", self.level, ok, allowed)
+        require(f"{key}.seed", self.seed, self.seed >= 0, "a seed >= 0")
+
+
+def _fault(value, key: str) -> FaultConfig:
+    """A FaultConfig from a parsed mapping (YAML, a checkpoint's config) or itself."""
+    if isinstance(value, FaultConfig):
+        return value
+    names = [f.name for f in fields(FaultConfig)]
+    if not isinstance(value, dict) or set(value) - set(names) or "kind" not in value:
+        raise ConfigError(f"{key} = {value!r} is not allowed: a mapping with kind and optionally level, seed")
+    require(f"{key}.kind", value["kind"], value["kind"] in FAULT_KINDS, f"one of {', '.join(FAULT_KINDS)}")
+    return FaultConfig(**value)
+
+
 @dataclass
 class EyeConfig:
     """Which eye: a registered eye map and its options (see ``hebbvision.eye.available_eyes``)."""
 
     name: str = "buchner71"
-    """buchner71 (Drosophila, 1,398 ommatidia), icosphere, fibonacci, pinhole, csv, compoundray."""
+    """buchner71 (Drosophila, 1,398 ommatidia), icosphere, fibonacci, irregular, pinhole, csv, compoundray."""
     subdivisions: int = 3
     """icosphere: subdivision level (3 -> 642 directions)."""
     n: int = 1398
-    """fibonacci: number of directions."""
+    """fibonacci, irregular: number of directions."""
+    map_seed: int = 0
+    """irregular: seed of its random directions."""
     width: int = 64
     """pinhole: image width, pixels."""
     height: int = 48
@@ -100,8 +153,14 @@ class EyeConfig:
     """csv / compoundray: the file of directions."""
     permute_seed: int | None = None
     """If set, the ommatidia in a seeded random order: the uncalibrated eye of the paper's claim."""
+    faults: list[FaultConfig] = field(default_factory=list)
+    """Faults of the true eye, applied in order on the nominal map, e.g. [{kind: jitter, level: 3, seed: 1},
+    {kind: dead, level: 0.1}] (see FaultConfig; the learned tensors fit the true eye)."""
 
     def __post_init__(self):
+        self.faults = [_fault(f, f"faults[{i}]") for i, f in enumerate(self.faults)]
+        for i, f in enumerate(self.faults):
+            f.check(f"faults[{i}]")
         require("subdivisions", self.subdivisions, 0 <= self.subdivisions <= 6, "an integer in [0, 6]")
         require("n", self.n, self.n >= 12, "at least 12 directions")
         require("fov_deg", self.fov_deg, 0 < self.fov_deg < 180, "a field of view in (0, 180) degrees")
@@ -135,9 +194,21 @@ class OpticsConfig:
     """Report 8-bit luminance (256 levels in [0, 1]), as the paper's simulation does."""
     shot_noise_photons: float = 0.0
     """Photons per unit luminance per step for shot noise; 0 turns noise off."""
+    adaptation: Literal["none", "divisive"] = "none"
+    """Light adaptation before the temporal filter: divisive = each image divided by a running mean of its
+    mean luminance (time constant adaptation_tau) and scaled to adaptation_level: invariant to a global
+    change of illumination once adapted."""
+    adaptation_tau: float = 1.0
+    """divisive: time constant of the running mean luminance, s."""
+    adaptation_level: float = 0.4
+    """divisive: the mean luminance an adapted image has (the forest's goal image has 0.45)."""
 
     def __post_init__(self):
         require("subrays", self.subrays, self.subrays >= 1, "an integer >= 1")
+        require("adaptation_tau", self.adaptation_tau, self.adaptation_tau > 0, "a time constant > 0 s")
+        require(
+            "adaptation_level", self.adaptation_level, 0 < self.adaptation_level <= 1, "a luminance in (0, 1]"
+        )
         require("peak_time", self.peak_time, self.peak_time > 0, "a time > 0 s")
         require("sigma", self.sigma, self.sigma > 0, "a width > 0")
         require("lowpass_tau", self.lowpass_tau, self.lowpass_tau > 0, "a time constant > 0 s")

@@ -7,7 +7,14 @@ all runs, paired tests); ``certificate.py`` linearizes a law at the goal and ``m
 every law's gains from it. The eval program that flies them is ``hebbvision.programs.evaluate``.
 """
 
-from .controllers import EvalSetupError, Evaluated, build_controllers, checkpoint_identity
+from .controllers import (
+    EvalSetupError,
+    Evaluated,
+    SensorCorrected,
+    build_controllers,
+    checkpoint_identity,
+    known_geometry_eye,
+)
 from .roa import KINDS, Level, initial_poses, level_stats, levels_from_config, wilson_interval
 from .rollout import Criteria, Trajectory, closed_loop, final_errors, settling_time, success
 from .runs import check_goal, controller_summary, evaluation_summary, paired_summary, plan_runs, run_item
@@ -18,6 +25,7 @@ __all__ = [
     "EvalSetupError",
     "Evaluated",
     "Level",
+    "SensorCorrected",
     "Trajectory",
     "build_controllers",
     "check_goal",
@@ -27,6 +35,7 @@ __all__ = [
     "evaluation_summary",
     "final_errors",
     "initial_poses",
+    "known_geometry_eye",
     "level_stats",
     "levels_from_config",
     "paired_summary",

@@ -5,6 +5,11 @@ by its kind: ``hebbian``, ``backprop``; ``hebbian-2``... when several share a ki
 law of ``hebbvision.control.available_laws()``. Everything is checked before any simulation: an
 unknown name, a law for the other dynamics order, or a checkpoint learned with another eye map is an
 ``EvalSetupError`` / ``CheckpointError`` saying which and what to do.
+
+With eye faults (``eye.faults``) the known-geometry laws are built from the eye the engineer has
+(``eval.known_geometry_eye``): the nominal map (default), or the true eye as a calibration would give it
+(``eye_faults.calibrated_eye``, with the photoreceptors' gains and offsets undone: ``SensorCorrected``).
+Learned laws always see the true eye they fly with.
 """
 
 from __future__ import annotations
@@ -14,12 +19,21 @@ import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
 from torch import nn
 
 from ..checkpoint import load_controller
-from ..control import available_laws, law_from_config
+from ..control import available_laws, law_from_config, needs_nearness
+from ..eye_faults import calibrated_eye
 
-__all__ = ["EvalSetupError", "Evaluated", "build_controllers", "checkpoint_identity"]
+__all__ = [
+    "EvalSetupError",
+    "Evaluated",
+    "SensorCorrected",
+    "build_controllers",
+    "checkpoint_identity",
+    "known_geometry_eye",
+]
 
 
 class EvalSetupError(ValueError):
@@ -51,9 +65,56 @@ def checkpoint_identity(path, meta: dict) -> dict:
     }
 
 
+class SensorCorrected(nn.Module):
+    """A known-geometry law behind the calibration of a faulty sensor: it sees (y - offset) / gain for
+    y and g and y_dot / gain (stuck ommatidia: 0; the calibrated eye gives them no weight)."""
+
+    def __init__(self, law: nn.Module, sensor):
+        super().__init__()
+        self.law, self.name, self.sensor = law, getattr(law, "name", "law"), sensor
+        self.needs_nearness = needs_nearness(law)
+        usable = ~sensor.stuck
+        self.register_buffer("scale", torch.where(usable, 1.0 / sensor.gain, 0.0).float())
+        self.register_buffer("offset", torch.where(usable, sensor.offset, 0.0).float())
+
+    def forward(self, y, y_dot, g, mu=None):
+        scale, offset = self.scale.to(y), self.offset.to(y)
+        return self.law((y - offset) * scale, y_dot * scale, (g - offset) * scale, mu)
+
+    def with_output_gains(self, p_a: float, d_a: float, p_b: float, d_b: float) -> SensorCorrected:
+        """The corrected law with its outputs' gains scaled (gain matching)."""
+        scaled = self.law.with_output_gains(p_a, d_a, p_b, d_b)
+        return SensorCorrected(scaled, self.sensor).to(self.scale.device)
+
+
+def known_geometry_eye(cfg, eye):
+    """The eye the known-geometry laws are built from (``eval.known_geometry_eye``): the true ``eye``'s
+    nominal map, or its calibration."""
+    return eye.nominal_map() if cfg.eval.known_geometry_eye == "nominal" else calibrated_eye(eye)
+
+
+def _known(cfg, eye, name: str) -> nn.Module:
+    """Law ``name`` built from the known-geometry eye of ``eye`` (the calibrated one corrects the sensor)."""
+    try:
+        module = law_from_config(cfg, known_geometry_eye(cfg, eye), name)
+    except ValueError as err:  # the law commands the other dynamics order
+        raise EvalSetupError(f"eval.controllers: {err}") from None
+    module = module.to(cfg.run.device)
+    calibrated = cfg.eval.known_geometry_eye == "true" and eye.sensor is not None
+    if calibrated and hasattr(module, "with_output_gains"):  # no control needs no calibration
+        module = SensorCorrected(module, eye.sensor.to(cfg.run.device))
+    return module
+
+
 def _learned(cfg, eye, path) -> tuple[nn.Module, dict]:
     # CheckpointError on another eye; the contraction's precision is this evaluation's (control.precision)
-    module = load_controller(path, eye=eye, device=cfg.run.device, precision=cfg.control.precision)
+    module = load_controller(
+        path,
+        eye=eye,
+        device=cfg.run.device,
+        precision=cfg.control.precision,
+        allow_other_faults=cfg.eval.allow_other_faults,
+    )
     meta = module.checkpoint_meta
     order = getattr(module, "order", cfg.dynamics.order)
     if order != cfg.dynamics.order:
@@ -72,7 +133,8 @@ def _learned(cfg, eye, path) -> tuple[nn.Module, dict]:
 
 
 def build_controllers(cfg, eye, checkpoints: list[str] | tuple[str, ...] = ()) -> list[Evaluated]:
-    """The controllers of ``cfg.eval.controllers`` for ``eye``, in that order (see the module docstring).
+    """The controllers of ``cfg.eval.controllers`` for the true ``eye``, in that order (see the module
+    docstring).
 
     Without checkpoints, ``checkpoint`` is dropped from the list (an error if nothing else remains);
     checkpoints given while ``checkpoint`` is not listed are an error (they would be ignored silently).
@@ -98,11 +160,7 @@ def build_controllers(cfg, eye, checkpoints: list[str] | tuple[str, ...] = ()) -
     out: list[Evaluated] = []
     for name in names:
         if name != "checkpoint":
-            try:
-                module = law_from_config(cfg, eye, name)
-            except ValueError as err:  # the law commands the other dynamics order
-                raise EvalSetupError(f"eval.controllers: {err}") from None
-            out.append(Evaluated(name, module.to(cfg.run.device)))
+            out.append(Evaluated(name, _known(cfg, eye, name)))
             continue
         for path in checkpoints:
             module, ident = _learned(cfg, eye, path)

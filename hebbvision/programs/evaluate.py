@@ -10,6 +10,7 @@ results and writes DIR/summary.json, DIR/results.md, DIR/figures/*.png and DIR/t
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -30,6 +31,7 @@ from ..evaluation import (
     check_goal,
     controller_summary,
     evaluation_summary,
+    known_geometry_eye,
     matching,
     plan_runs,
     run_item,
@@ -37,10 +39,10 @@ from ..evaluation import (
 from ..evaluation.certificate import probe
 from ..evaluation.figures import certificate_figure, convergent_figure, roa_figure
 from ..evaluation.table import basin_extent, level_table, markdown_table
-from ..eye import eye_from_config
+from ..eye_faults import eye_from_config
 from ..rundir import RunDir, atomic_write_text, claimed, distributed, gather_objects, open_writer, write_json
 from ..scenes import world_from_config
-from ..simulator import Simulator
+from ..simulator import Lighting, Simulator
 from ..tb import figure_image
 from .options import parse_program
 
@@ -98,20 +100,23 @@ def evaluate(
 def _evaluate(cfg: Config, run: RunDir, checkpoints, progress: bool) -> dict:
     start = time.perf_counter()
     rank, world_size = distributed()
-    eye = eye_from_config(cfg.eye)
+    eye = eye_from_config(cfg.eye)  # the true eye: the one rendered through and learned with
     controllers = build_controllers(cfg, eye, list(checkpoints))  # fails fast: names, orders, eyes
     ev, out = cfg.eval, run.path
     world = world_from_config(cfg.world, ev.goal_position)
     sim_cfg = with_subrays(cfg, ev.subrays)
-    with Simulator(sim_cfg, world=world, eye=eye) as sim:
+    with Simulator(sim_cfg, world=_lit(world, ev), eye=eye, lighting=flight_lighting(ev)) as sim:
         goal = sim.goal()
         check_goal(sim, goal)
         levels, r0, p0, index = plan_runs(sim, goal, cfg)
         modules = {e.label: e.module for e in controllers}
         certificates = reference = scales = None
         if ev.certificate:  # the linearization at the goal; matching scales every law to the same gains
+            # in the world's own light (a flight lighting changes after the gains are set)
             views = probe(sim_cfg, world, eye, goal.rotation, goal.position)
-            certificates, reference = matching.linearize(sim_cfg, controllers, views, eye)
+            certificates, reference = matching.linearize(
+                sim_cfg, controllers, views, known_geometry_eye(cfg, eye)
+            )
             if ev.gains == "matched":
                 modules, scales = matching.match(
                     controllers, certificates, cfg, cfg.control.k_p, cfg.control.k_d
@@ -140,6 +145,18 @@ def _evaluate(cfg: Config, run: RunDir, checkpoints, progress: bool) -> dict:
     summary["seconds"] = round(time.perf_counter() - start, 3)
     _write(out, cfg, summary, {e.label: merged[(c, 0)]["example"] for c, e in enumerate(controllers)})
     return summary
+
+
+def flight_lighting(ev) -> Lighting:
+    """The illumination of the flights (``eval.light_*``)."""
+    return Lighting(ev.light_gain, ev.light_offset, ev.light_ramp)
+
+
+def _lit(world, ev):
+    """``world`` with the flights' sky luminance (``eval.sky_luminance``), if set."""
+    if ev.sky_luminance is None:
+        return world
+    return dataclasses.replace(world, sky_luminance=float(ev.sky_luminance))
 
 
 class _Flights:

@@ -84,6 +84,8 @@ def save_learner_checkpoint(
         "n": eye.n,
         "eye_name": eye.name,
         "eye_identity": eye.identity(),
+        "eye_nominal_identity": eye.nominal_identity(),
+        "eye_faults": [list(f) for f in eye.faults],
         "config": config_yaml(cfg),
         "calibration": {"c_a": t["c_a"], "c_b": t["c_b"]},
         "gains": {"k_p": cfg.control.k_p, "k_d": cfg.control.k_d},
