@@ -9,7 +9,9 @@ unknown name, a law for the other dynamics order, or a checkpoint learned with a
 With eye faults (``eye.faults``) the known-geometry laws are built from the eye the engineer has
 (``eval.known_geometry_eye``): the nominal map (default), or the true eye as a calibration would give it
 (``eye_faults.calibrated_eye``, with the photoreceptors' gains and offsets undone: ``SensorCorrected``).
-Learned laws always see the true eye they fly with.
+A law name may choose for itself: ``pd@true``, ``photometric@nominal`` (labelled so in the summary), so
+one evaluation flies both on the same initial conditions. Learned laws always see the true eye they fly
+with.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ __all__ = [
     "build_controllers",
     "checkpoint_identity",
     "known_geometry_eye",
+    "split_name",
 ]
 
 
@@ -87,20 +90,34 @@ class SensorCorrected(nn.Module):
         return SensorCorrected(scaled, self.sensor).to(self.scale.device)
 
 
-def known_geometry_eye(cfg, eye):
-    """The eye the known-geometry laws are built from (``eval.known_geometry_eye``): the true ``eye``'s
-    nominal map, or its calibration."""
-    return eye.nominal_map() if cfg.eval.known_geometry_eye == "nominal" else calibrated_eye(eye)
+MAPS = ("nominal", "true")
+"""The maps a known-geometry law can be built from (``eval.known_geometry_eye``, or ``law@map``)."""
+
+
+def known_geometry_eye(cfg, eye, which: str | None = None):
+    """The eye the known-geometry laws are built from: the true ``eye``'s nominal map, or its calibration
+    (``which``; default ``eval.known_geometry_eye``)."""
+    which = which or cfg.eval.known_geometry_eye
+    return eye.nominal_map() if which == "nominal" else calibrated_eye(eye)
+
+
+def split_name(name: str) -> tuple[str, str | None]:
+    """``pd@true`` -> ("pd", "true"); ``pd`` -> ("pd", None)."""
+    law, _, which = name.partition("@")
+    return law, which or None
 
 
 def _known(cfg, eye, name: str) -> nn.Module:
-    """Law ``name`` built from the known-geometry eye of ``eye`` (the calibrated one corrects the sensor)."""
+    """Law ``name`` (``law`` or ``law@map``) built from the known-geometry eye of ``eye`` (the calibrated
+    one corrects the sensor)."""
+    law, which = split_name(name)
+    which = which or cfg.eval.known_geometry_eye
     try:
-        module = law_from_config(cfg, known_geometry_eye(cfg, eye), name)
+        module = law_from_config(cfg, known_geometry_eye(cfg, eye, which), law)
     except ValueError as err:  # the law commands the other dynamics order
         raise EvalSetupError(f"eval.controllers: {err}") from None
     module = module.to(cfg.run.device)
-    calibrated = cfg.eval.known_geometry_eye == "true" and eye.sensor is not None
+    calibrated = which == "true" and eye.sensor is not None
     if calibrated and hasattr(module, "with_output_gains"):  # no control needs no calibration
         module = SensorCorrected(module, eye.sensor.to(cfg.run.device))
     return module
@@ -141,11 +158,16 @@ def build_controllers(cfg, eye, checkpoints: list[str] | tuple[str, ...] = ()) -
     """
     names = list(cfg.eval.controllers)
     laws = available_laws()
-    unknown = [n for n in names if n != "checkpoint" and n not in laws]
+
+    def known(name: str) -> bool:
+        law, which = split_name(name)
+        return law in laws and which in (None, *MAPS)
+
+    unknown = [n for n in names if n != "checkpoint" and not known(n)]
     if unknown:
         raise EvalSetupError(
             f"eval.controllers: unknown controller(s) {unknown}; available: checkpoint (the --checkpoint "
-            f"files), {', '.join(laws)}"
+            f"files), {', '.join(laws)}, each optionally with @nominal or @true (the map it is built from)"
         )
     if len(set(names)) != len(names):
         raise EvalSetupError(f"eval.controllers = {names} names a controller twice")

@@ -1,5 +1,5 @@
-"""The console entry points: ``hebbvision-train``, ``-eval``, ``-view``, ``-compare``, ``-table`` and
-``-contrast`` (also ``./train`` and ``./eval``).
+"""The console entry points: ``hebbvision-train``, ``-eval``, ``-view``, ``-compare``, ``-table``,
+``-fault-table`` and ``-contrast`` (also ``./train`` and ``./eval``).
 
 Each runs its program's ``main`` and turns an error the user can fix (a bad config value, a checkpoint,
 eye file or mesh that does not load, a run directory that cannot be used, an impossible evaluation) into
@@ -14,7 +14,15 @@ import importlib
 import os
 import sys
 
-__all__ = ["compare_main", "contrast_main", "eval_main", "table_main", "train_main", "view_main"]
+__all__ = [
+    "compare_main",
+    "contrast_main",
+    "eval_main",
+    "fault_table_main",
+    "table_main",
+    "train_main",
+    "view_main",
+]
 
 
 def user_errors() -> tuple[type[Exception], ...]:
@@ -82,3 +90,7 @@ def table_main(argv: list[str] | None = None) -> int:
 
 def contrast_main(argv: list[str] | None = None) -> int:
     return run_program("hebbvision-contrast", "contrast", argv)
+
+
+def fault_table_main(argv: list[str] | None = None) -> int:
+    return run_program("hebbvision-fault-table", "fault_table", argv)

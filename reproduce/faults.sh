@@ -1,0 +1,86 @@
+#!/usr/bin/env bash
+# Issue 15, README "Uncalibrated and damaged eyes": the Hebbian law bootstrapped on each faulty eye against
+# the known-geometry PD and photometric laws built from the nominal map (and, as the calibrated oracle, from
+# the true eye), for direction jitter, dead ommatidia and a smooth mirror warp from none to severe; then a
+# global change of illumination between learning and flight (x0.5, x2), with and without the divisive
+# adaptation stage. Every evaluation: forest, the same 61 initial conditions (the example, 30 runs from
+# 10 deg, 30 from 10 deg + 0.25 m), 12 s runs, K = 4 acceptance sub-rays, strict criteria, matched gains.
+#   reproduce/faults.sh [RUNS_DIR] [PAPER_CHECKPOINT] [STAGE]
+# PAPER_CHECKPOINT: a paper-scale (40,000 episodes) forest checkpoint for the mid-scale check (default: trained
+# here with configs/forest.yaml, ~30 min more). STAGE: train | eval | table | all (default). A run whose
+# directory already holds its result is skipped, so the script can be stopped and started again.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bin=${BIN:-.venv/bin}   # where the README setup installed the programs
+runs=${1:-runs/faults}
+paper=${2:-$runs/paper/checkpoint.safetensors}
+stage=${3:-all}
+mkdir -p "$runs"
+
+# mid-scale bootstrapping (README: why 8,192 + 8,192 episodes), fault seed 1 throughout
+train_args=(--config configs/forest.yaml --bootstrap.episodes 8192 --bootstrap.force_episodes 8192 --progress false)
+eval_args=(--config configs/forest.yaml --eval.subrays 4 --eval.duration 12 --eval.trials 30
+  --eval.rot_levels_deg "[10]" --eval.trans_levels_m "[]" --eval.joint_levels "[[10, 0.25]]"
+  --eval.example_rot_deg 10 --eval.example_trans_m 0.25 --progress false)
+declare -A faults=(
+  [perfect]="[]"
+  [jitter1]="[{kind: jitter, level: 1, seed: 1}]"
+  [jitter3]="[{kind: jitter, level: 3, seed: 1}]"
+  [jitter6]="[{kind: jitter, level: 6, seed: 1}]"
+  [dead5]="[{kind: dead, level: 0.05, seed: 1}]"
+  [dead10]="[{kind: dead, level: 0.1, seed: 1}]"
+  [dead20]="[{kind: dead, level: 0.2, seed: 1}]"
+  [mirror5]="[{kind: mirror, level: 5, seed: 1}]"
+  [mirror15]="[{kind: mirror, level: 15, seed: 1}]"
+)
+# the done-when arms first, then the rest of the sweep
+order=(perfect jitter3 dead10 mirror15 jitter6 dead20 mirror5 jitter1 dead5)
+
+train() {  # NAME FAULTS [ARGS...]
+  local name=$1 spec=$2
+  shift 2
+  [[ -f "$runs/$name/summary.json" ]] && return
+  "$bin/hebbvision-train" "${train_args[@]}" --eye.faults "$spec" "$@" --overwrite --out "$runs/$name"
+}
+
+evaluate() {  # OUT FAULTS CONTROLLERS [ARGS...]
+  local out=$1 spec=$2 controllers=$3
+  shift 3
+  [[ -f "$runs/$out/summary.json" ]] && return
+  "$bin/hebbvision-eval" "${eval_args[@]}" --eye.faults "$spec" --eval.controllers "$controllers" "$@" \
+    --overwrite --out "$runs/$out"
+}
+
+if [[ $stage == train || $stage == all ]]; then
+  [[ -f "$paper" ]] || "$bin/hebbvision-train" --config configs/forest.yaml --progress false --out "$(dirname "$paper")"
+  train perfect "[]"
+  train adapt "[]" --optics.adaptation divisive
+  for name in "${order[@]:1}"; do train "$name" "${faults[$name]}"; done
+fi
+
+if [[ $stage == eval || $stage == all ]]; then
+  # the perfect eye: the mid-scale law, the paper-scale one, the known-geometry laws
+  evaluate eval-perfect "[]" "[checkpoint, pd, photometric]" \
+    --checkpoint "$runs/perfect/checkpoint.safetensors" --checkpoint "$paper"
+  for name in jitter3 dead10 mirror15; do  # nominal and true maps, PD and photometric
+    evaluate "eval-$name" "${faults[$name]}" "[checkpoint, pd, photometric, pd@true, photometric@true]" \
+      --checkpoint "$runs/$name/checkpoint.safetensors"
+  done
+  # lighting between learning and flight: the plain eye's laws, then with the adaptation stage
+  for gain in 0.5 2; do
+    evaluate "eval-light$gain" "[]" "[checkpoint, pd, photometric]" \
+      --checkpoint "$runs/perfect/checkpoint.safetensors" --eval.light_gain "$gain"
+  done
+  for gain in 1 0.5 2; do
+    evaluate "eval-adapt-light$gain" "[]" "[checkpoint, pd, photometric]" --optics.adaptation divisive \
+      --checkpoint "$runs/adapt/checkpoint.safetensors" --eval.light_gain "$gain"
+  done
+  for name in jitter6 dead20 mirror5 jitter1 dead5; do  # the rest of the sweep: PD from both maps
+    evaluate "eval-$name" "${faults[$name]}" "[checkpoint, pd, pd@true]" \
+      --checkpoint "$runs/$name/checkpoint.safetensors"
+  done
+fi
+
+if [[ $stage == table || $stage == all ]]; then
+  "$bin/hebbvision-fault-table" --runs "$runs" --figure docs/figures/eye_faults.png
+fi
