@@ -4,11 +4,13 @@
 # the true eye), for direction jitter, dead ommatidia and a smooth mirror warp from none to severe; then a
 # global change of illumination between learning and flight (x0.5, x2), with and without the divisive
 # adaptation stage. Every evaluation: forest, the same 61 initial conditions (the example, 30 runs from
-# 10 deg, 30 from 10 deg + 0.25 m), 12 s runs, K = 4 acceptance sub-rays, strict criteria, matched gains.
+# 10 deg, 30 from 10 deg + 0.25 m), 10 s runs, K = 4 acceptance sub-rays, strict criteria, matched gains.
 #   reproduce/faults.sh [RUNS_DIR] [PAPER_CHECKPOINT] [STAGE]
 # PAPER_CHECKPOINT: a paper-scale (40,000 episodes) forest checkpoint for the mid-scale check (default: trained
-# here with configs/forest.yaml, ~30 min more). STAGE: train | eval | table | all (default). A run whose
-# directory already holds its result is skipped, so the script can be stopped and started again.
+# here with configs/forest.yaml, ~30 min more). STAGE: train | eval | sweep-train | sweep-eval | table | all
+# (default): train and eval are the README's verdicts (the perfect eye, jitter 3 deg, 10 % dead, the severe
+# mirror, the lighting arms), sweep-* the other fault levels of the figure. A run whose directory already
+# holds its result is skipped, so the script can be stopped and started again.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=${BIN:-.venv/bin}   # where the README setup installed the programs
@@ -19,7 +21,7 @@ mkdir -p "$runs"
 
 # mid-scale bootstrapping (README: why 8,192 + 8,192 episodes), fault seed 1 throughout
 train_args=(--config configs/forest.yaml --bootstrap.episodes 8192 --bootstrap.force_episodes 8192 --progress false)
-eval_args=(--config configs/forest.yaml --eval.subrays 4 --eval.duration 12 --eval.trials 30
+eval_args=(--config configs/forest.yaml --eval.subrays 4 --eval.duration 10 --eval.trials 30
   --eval.rot_levels_deg "[10]" --eval.trans_levels_m "[]" --eval.joint_levels "[[10, 0.25]]"
   --eval.example_rot_deg 10 --eval.example_trans_m 0.25 --progress false)
 declare -A faults=(
@@ -33,14 +35,18 @@ declare -A faults=(
   [mirror5]="[{kind: mirror, level: 5, seed: 1}]"
   [mirror15]="[{kind: mirror, level: 15, seed: 1}]"
 )
-# the done-when arms first, then the rest of the sweep
-order=(perfect jitter3 dead10 mirror15 jitter6 dead20 mirror5 jitter1 dead5)
+verdicts=(jitter3 dead10 mirror15)        # the README's verdicts
+sweep=(jitter6 dead20 mirror5 jitter1 dead5)  # the rest of the figure
 
 train() {  # NAME FAULTS [ARGS...]
   local name=$1 spec=$2
   shift 2
   [[ -f "$runs/$name/summary.json" ]] && return
   "$bin/hebbvision-train" "${train_args[@]}" --eye.faults "$spec" "$@" --overwrite --out "$runs/$name"
+}
+
+trained() {  # NAME: wait until its training has finished (train and eval may run side by side)
+  until [[ -f "$runs/$1/summary.json" ]]; do sleep 60; done
 }
 
 evaluate() {  # OUT FAULTS CONTROLLERS [ARGS...]
@@ -55,29 +61,39 @@ if [[ $stage == train || $stage == all ]]; then
   [[ -f "$paper" ]] || "$bin/hebbvision-train" --config configs/forest.yaml --progress false --out "$(dirname "$paper")"
   train perfect "[]"
   train adapt "[]" --optics.adaptation divisive
-  for name in "${order[@]:1}"; do train "$name" "${faults[$name]}"; done
+  for name in "${verdicts[@]}"; do train "$name" "${faults[$name]}"; done
 fi
 
 if [[ $stage == eval || $stage == all ]]; then
   # the perfect eye: the mid-scale law, the paper-scale one, the known-geometry laws
+  trained perfect
   evaluate eval-perfect "[]" "[checkpoint, pd, photometric]" \
     --checkpoint "$runs/perfect/checkpoint.safetensors" --checkpoint "$paper"
-  for name in jitter3 dead10 mirror15; do  # nominal and true maps, PD and photometric
-    evaluate "eval-$name" "${faults[$name]}" "[checkpoint, pd, photometric, pd@true, photometric@true]" \
-      --checkpoint "$runs/$name/checkpoint.safetensors"
-  done
   # lighting between learning and flight: the plain eye's laws, then with the adaptation stage
   for gain in 0.5 2; do
     evaluate "eval-light$gain" "[]" "[checkpoint, pd, photometric]" \
       --checkpoint "$runs/perfect/checkpoint.safetensors" --eval.light_gain "$gain"
   done
+  trained adapt
   for gain in 1 0.5 2; do
     evaluate "eval-adapt-light$gain" "[]" "[checkpoint, pd, photometric]" --optics.adaptation divisive \
       --checkpoint "$runs/adapt/checkpoint.safetensors" --eval.light_gain "$gain"
   done
-  for name in jitter6 dead20 mirror5 jitter1 dead5; do  # the rest of the sweep: PD from both maps
-    evaluate "eval-$name" "${faults[$name]}" "[checkpoint, pd, pd@true]" \
+  for name in "${verdicts[@]}"; do  # PD and photometric from the nominal map, PD from the true one
+    trained "$name"
+    evaluate "eval-$name" "${faults[$name]}" "[checkpoint, pd, photometric, pd@true]" \
       --checkpoint "$runs/$name/checkpoint.safetensors"
+  done
+fi
+
+if [[ $stage == sweep-train || $stage == all ]]; then
+  for name in "${sweep[@]}"; do train "$name" "${faults[$name]}"; done
+fi
+
+if [[ $stage == sweep-eval || $stage == all ]]; then
+  for name in "${sweep[@]}"; do  # the bootstrapped law and PD from the nominal map
+    trained "$name"
+    evaluate "eval-$name" "${faults[$name]}" "[checkpoint, pd]" --checkpoint "$runs/$name/checkpoint.safetensors"
   done
 fi
 
