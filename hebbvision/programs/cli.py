@@ -1,5 +1,5 @@
 """The console entry points: ``hebbvision-train``, ``-eval``, ``-fly``, ``-view``, ``-compare``,
-``-table`` and ``-contrast`` (also ``./train`` and ``./eval``).
+``-table``, ``-fault-table`` and ``-contrast`` (also ``./train`` and ``./eval``).
 
 Each runs its program's ``main`` and turns an error the user can fix (a bad config value, a checkpoint,
 eye file or mesh that does not load, a run directory that cannot be used, an impossible evaluation) into
@@ -15,7 +15,8 @@ import os
 import sys
 
 __all__ = [
-    "compare_main", "contrast_main", "eval_main", "fly_main", "table_main", "train_main", "view_main",
+    "compare_main", "contrast_main", "eval_main", "fault_table_main", "fly_main", "table_main",
+    "train_main", "view_main",
 ]  # fmt: skip
 
 
@@ -88,3 +89,7 @@ def table_main(argv: list[str] | None = None) -> int:
 
 def contrast_main(argv: list[str] | None = None) -> int:
     return run_program("hebbvision-contrast", "contrast", argv)
+
+
+def fault_table_main(argv: list[str] | None = None) -> int:
+    return run_program("hebbvision-fault-table", "fault_table", argv)
