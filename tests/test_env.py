@@ -21,7 +21,7 @@ from hebbvision.checkpoint import load_controller
 from hebbvision.control import law_from_config
 from hebbvision.envs import ENV_ID, PoseStabilizationEnv, PoseStabilizationVectorEnv
 from hebbvision.evaluation import Level, closed_loop, initial_poses
-from hebbvision.eye import eye_from_config
+from hebbvision.eye_faults import eye_from_config
 from hebbvision.scenes import world_from_config
 from hebbvision.simulator import Simulator
 

@@ -21,7 +21,7 @@ from tqdm import tqdm
 from ..animation import FlightAnimator, FlightRecorder, frame_schedule
 from ..config import parse_args, save_config, with_subrays
 from ..evaluation import Level, build_controllers, check_goal, closed_loop, initial_poses
-from ..eye import eye_from_config
+from ..eye_faults import eye_from_config
 from ..scenes import world_from_config
 from ..simulator import Simulator
 
