@@ -10,18 +10,20 @@
 # here with configs/forest.yaml, ~30 min more). STAGE: train | eval | sweep-train | sweep-eval | table | all
 # (default): train and eval are the README's verdicts (the perfect eye, jitter 3 deg, 10 % dead, the severe
 # mirror, the lighting arms), sweep-* the other fault levels of the figure. A run whose directory already
-# holds its result is skipped, so the script can be stopped and started again.
+# holds its result is skipped, so the script can be stopped and started again. TRIALS (default 30) sets the
+# runs per level (the README's table used what it says).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=${BIN:-.venv/bin}   # where the README setup installed the programs
 runs=${1:-runs/faults}
 paper=${2:-$runs/paper/checkpoint.safetensors}
 stage=${3:-all}
+trials=${TRIALS:-30}
 mkdir -p "$runs"
 
 # mid-scale bootstrapping (README: why 8,192 + 8,192 episodes), fault seed 1 throughout
 train_args=(--config configs/forest.yaml --bootstrap.episodes 8192 --bootstrap.force_episodes 8192 --progress false)
-eval_args=(--config configs/forest.yaml --eval.subrays 4 --eval.duration 10 --eval.trials 30
+eval_args=(--config configs/forest.yaml --eval.subrays 4 --eval.duration 10 --eval.trials "$trials"
   --eval.rot_levels_deg "[10]" --eval.trans_levels_m "[]" --eval.joint_levels "[[10, 0.25]]"
   --eval.example_rot_deg 10 --eval.example_trans_m 0.25 --progress false)
 declare -A faults=(

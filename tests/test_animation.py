@@ -232,6 +232,6 @@ def test_fly_program_writes_the_example_of_one_controller(tmp_path, capsys):
     assert str(tmp_path / "pd.gif") in capsys.readouterr().out
     with Image.open(tmp_path / "pd.gif") as gif:
         assert gif.n_frames == 7 and gif.size == (3 * 64 + 42 + 3 * 4, 14 + 32)  # 0.3 s at 20 fps, t = 0 too
-    with pytest.raises(SystemExit) as exit_:  # a bad value: the parser's one-line error, status 2
-        fly_main([*argv[:-4], "--animation.fps", "0", "--out", str(tmp_path / "x")])
-    assert exit_.value.code == 2 and not (tmp_path / "x").exists()
+    bad = [*argv[:-4], "--animation.fps", "0", "--out", str(tmp_path / "x")]
+    assert fly_main(bad) == 2 and not (tmp_path / "x").exists()  # a bad value: one line, status 2
+    assert "animation.fps = 0 is not allowed" in capsys.readouterr().err

@@ -194,10 +194,17 @@ SMOKE_EXAMPLE = {  # controller: convergent example's settled (rotation deg, tra
 }
 
 
-def test_train_and_eval_programs_keep_the_smoke_numbers(tmp_path):
-    out = tmp_path / "run"
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    """``train.py --config configs/smoke.yaml`` as it is, run once for this module (a real subprocess)."""
+    out = tmp_path_factory.mktemp("smoke") / "run"
     proc = run_train(["--config", "configs/smoke.yaml", "--out", str(out), "--progress", "false"])
     assert proc.returncode == 0, proc.stderr[-3000:]
+    return out
+
+
+def test_train_and_eval_programs_keep_the_smoke_numbers(smoke_run, tmp_path):
+    out = smoke_run
     summary = json.loads((out / "summary.json").read_text())
     for key in ("episodes", "seconds", "episodes_per_second"):
         assert key in summary
@@ -275,11 +282,9 @@ def test_ctrl_c_keeps_a_usable_checkpoint(tmp_path):
 
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="needs processes")
-def test_torchrun_two_processes_match_one(tmp_path):
+def test_torchrun_two_processes_match_one(smoke_run, tmp_path):
     """Episodes split over 2 gloo ranks, accumulators all-reduced: the same tensors as one process."""
     common = ["--config", "configs/smoke.yaml", "--progress", "false"]
-    one = run_train([*common, "--out", str(tmp_path / "one")])
-    assert one.returncode == 0, one.stderr[-3000:]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     two = subprocess.run(
         [
@@ -301,7 +306,7 @@ def test_torchrun_two_processes_match_one(tmp_path):
         env=env,
     )
     assert two.returncode == 0, two.stderr[-3000:]
-    a, _ = load_checkpoint(tmp_path / "one" / "checkpoint.safetensors")
+    a, _ = load_checkpoint(smoke_run / "checkpoint.safetensors")
     b, _meta = load_checkpoint(tmp_path / "two" / "checkpoint.safetensors")
     for key in ("acc.M_sum", "acc.N_sum", "acc.yy_sum", "A", "B"):
         torch.testing.assert_close(b[key], a[key], rtol=1e-4, atol=1e-6 * float(a[key].abs().max()))

@@ -97,14 +97,15 @@ def test_integrator_is_fourth_order(gen):
 
 
 @pytest.mark.slow
-def test_attitude_stays_orthonormal_for_1e4_steps(gen):
-    """float32, 1e4 second-order steps of a tumbling body: ||r^T r - I|| <= 1e-6 (the quaternion is
-    renormalized every step, so the error does not grow with the step count; 1e5 steps took minutes)."""
+def test_attitude_stays_orthonormal_for_3000_steps(gen):
+    """float32, 3,000 second-order steps (30 s) of a tumbling body: ||r^T r - I|| <= 1e-6. The quaternion
+    is renormalized every step, so the error does not grow with the step count (1e5 steps took minutes
+    of per-op dispatch and held the same bound)."""
     b = body(dtype=torch.float32, dt=0.01)
     b.check = False  # the finite checks are tested below; here only the attitude update matters
     s = random_state(2, gen, torch.float32, speed=5.0)
     tau, f = zeros_like_input(s)
-    for _ in range(10_000):
+    for _ in range(3_000):
         s = b.step(s, tau, f)
     r = s.rotation
     err = (r.transpose(-1, -2) @ r - torch.eye(3)).abs().max()

@@ -256,7 +256,7 @@ def test_ctrl_c_before_the_run_starts_exits_130_and_leaves_nothing(tmp_path, whe
     assert not out.exists()
 
 
-def test_a_second_ctrl_c_waits_for_the_checkpoint_and_summary(tmp_path, monkeypatch):
+def test_a_second_ctrl_c_waits_for_the_checkpoint_and_summary(tmp_path, monkeypatch, request):
     """Deterministically: Ctrl-C in the second batch, and again while the final checkpoint is written."""
     import hebbvision.programs.train as program_module
     from hebbvision.config import load_config
@@ -276,6 +276,9 @@ def test_a_second_ctrl_c_waits_for_the_checkpoint_and_summary(tmp_path, monkeypa
     monkeypatch.setattr(Bootstrapper, "learn", interrupted)
     monkeypatch.setattr(program_module, "save_learner_checkpoint", interrupted_again)
     cfg = load_config(SMOKE, TINY[2:-2])
+    # Ctrl-C as in a terminal, also when pytest itself runs with SIGINT ignored (nohup, &)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    request.addfinalizer(lambda: signal.signal(signal.SIGINT, previous))
     with pytest.raises(KeyboardInterrupt):  # raised only once everything is written: the CLI exits 130
         program_module.train(cfg, tmp_path / "run", progress=False)
     _, meta = load_checkpoint(tmp_path / "run" / "checkpoint.safetensors")

@@ -241,7 +241,9 @@ def _train_loop(learner: Learner, heldout, out: Path, writer, rank, world_size, 
                     for tag, value in batch_logs.items():  # training scalars every batch: cheap
                         writer.add_scalar(tag, value, learner.next_batch)
                 log_now, save_now = done % b.log_every == 0, done % b.checkpoint_every == 0
-                if done <= common and (log_now or save_now):
+                # the last common batch is logged and saved by _finish (doing both here too cost a third
+                # of a short run); ``common`` is the same on every rank, so the collectives still match
+                if done < common and (log_now or save_now):
                     snap = learner.snapshot()
                     if log_now:
                         _log(writer, learner, snap, heldout, learner.next_batch, previous)
