@@ -18,7 +18,8 @@ def run(args, **kw):
 def test_train_saves_resolved_config(tmp_path):
     out = tmp_path / "run"
     fewer = ["--bootstrap.episodes", "16", "--bootstrap.force_episodes", "16"]
-    proc = run(["train.py", "--config", "configs/smoke.yaml", "--dynamics.dt", "0.03", *fewer, "--out", str(out)])
+    args = ["--config", "configs/smoke.yaml", "--dynamics.dt", "0.03", *fewer, "--out", str(out)]
+    proc = run(["train.py", *args])
     assert proc.returncode == 0, proc.stderr
     saved = yaml.safe_load((out / "config.yaml").read_text())
     assert saved["dynamics"]["dt"] == 0.03
