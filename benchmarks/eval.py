@@ -4,7 +4,9 @@ B = 256 bodies near the forest's goal (10 deg, 0.2 m off), eval's default sub-ra
 the configured backend (embree-mp). Closed loop = ``hebbvision.evaluation.closed_loop``: render,
 photoreceptors, controller, dynamics and the per-step error bookkeeping, for the dense learned-law shape
 (random (n, 3, n) tensors through ``learned_controller``, with ``control.precision`` as configured
-(default auto: bfloat16 where native) and in float32) and the sparse known-geometry PD law.
+(default auto: bfloat16 where native) and in float32), the *masked* learned law (the default since
+issue 14: the same tensors kept on each ommatidium's 7 most correlated ommatidia, from the covariance of
+views around the goal, and contracted sparsely) and the sparse known-geometry PD law.
 Rendering alone = ``renderer.render`` of the same poses. Target (issue 7): closed loop / rendering
 alone >= 0.7 in agent-steps/s.
 """
@@ -23,6 +25,7 @@ from hebbvision.config import with_subrays
 from hebbvision.control import compute_dtype, law_from_config, learned_controller
 from hebbvision.evaluation import closed_loop
 from hebbvision.geometry import DEG, random_poses_around
+from hebbvision.learning.forming import locality_mask
 from hebbvision.simulator import Simulator
 
 B, STEPS, ROUNDS = 256, 20, 4
@@ -46,9 +49,12 @@ def main() -> None:
         # small random tensors: the dense law's cost without flinging the bodies out of the world
         a, b = (1e-6 * torch.randn(n, 3, n, generator=gen) for _ in range(2))
         fp32_cfg = load_config("configs/forest.yaml", ["--control.precision", "float32"])
+        y = sim.renderer.render(r, p, False).y.double()
+        mask = locality_mask(torch.cov(y.T), cfg.bootstrap.locality or 7).to(a.dtype)[:, None, :]
         laws = {
             "dense": learned_controller(a, b, cfg),  # control.precision as configured (default auto)
             "dense_float32": learned_controller(a, b, fp32_cfg),
+            "masked": learned_controller(a * mask, b * mask, cfg),
             "pd": law_from_config(cfg, sim.eye, "pd"),
         }
         result["dense_compute_dtype"] = str(compute_dtype(cfg.control.precision, cfg.run.device))
