@@ -214,6 +214,14 @@ class Simulator:
         y = quantize_8bit(y) if self.cfg.optics.quantize else y
         return Goal(y=y, mu=view.mu[0], rotation=r, position=p)
 
+    def _start_state(self, rotation, position, omega, v) -> BodyState:
+        """(k, 3, 3), (k, 3) world poses -> bodies there, at rest unless body-frame ``omega``, ``v`` given."""
+        state = BodyState.at_rest(
+            matrix_to_quat(rotation.to(self.device, self.dtype)), position.to(self.device, self.dtype)
+        )
+        moving = {k: x.to(self.device, self.dtype) for k, x in (("omega", omega), ("v", v)) if x is not None}
+        return state.replace(**moving) if moving else state
+
     def reset(
         self,
         rotation: torch.Tensor,
@@ -225,11 +233,7 @@ class Simulator:
     ) -> Observation:
         """(B, 3, 3), (B, 3) world poses: bodies there, at rest unless body-frame velocities ``omega``,
         ``v`` (B, 3) are given; the photoreceptor filter starts at its steady state for the first view."""
-        state = BodyState.at_rest(
-            matrix_to_quat(rotation.to(self.device, self.dtype)), position.to(self.device, self.dtype)
-        )
-        moving = {k: x.to(self.device, self.dtype) for k, x in (("omega", omega), ("v", v)) if x is not None}
-        self.state = state.replace(**moving) if moving else state
+        self.state = self._start_state(rotation, position, omega, v)
         view = self.renderer.render(self.state.rotation, self.state.p, nearness)
         self._steps = 0
         self._filter, self._adaptation = self._new_filter(), self._new_adaptation()  # start at steady state
@@ -253,21 +257,17 @@ class Simulator:
         (``y_dot`` zero)."""
         if self.state is None:
             raise RuntimeError("call reset(rotation, position) before reset_bodies()")
-        rows = bodies.to(self.device).nonzero().squeeze(-1)  # a host round trip, at resets only
-        new = BodyState.at_rest(
-            matrix_to_quat(rotation.to(self.device, self.dtype)), position.to(self.device, self.dtype)
-        )
-        moving = {k: x.to(self.device, self.dtype) for k, x in (("omega", omega), ("v", v)) if x is not None}
-        new = new.replace(**moving) if moving else new
-        fields = ("q", "p", "omega", "v")
-        self.state = self.state.replace(
-            **{k: getattr(self.state, k).index_copy(0, rows, getattr(new, k)) for k in fields}
-        )
-        if self._adaptation is not None:
+        if self._adaptation is not None:  # refused before anything changes
             raise ValueError(
                 "reset_bodies (the vector environment's autoreset) cannot restart the light adaptation of "
                 "some bodies only: set optics.adaptation none, or reset all bodies with reset()"
             )
+        rows = bodies.to(self.device).nonzero().squeeze(-1)  # a host round trip, at resets only
+        new = self._start_state(rotation, position, omega, v)
+        fields = ("q", "p", "omega", "v")
+        self.state = self.state.replace(
+            **{k: getattr(self.state, k).index_copy(0, rows, getattr(new, k)) for k in fields}
+        )
         view = self.renderer.render(new.rotation, new.p, nearness)
         received = self._received(view.y, None)
         self._filter.reset_rows(rows, received)
