@@ -1,7 +1,22 @@
-"""Shared fixtures: dtypes with their tolerances in one table (as in kornia / roma)."""
+"""Shared fixtures: dtypes with their tolerances in one table (as in kornia / roma), one torch thread
+for small-batch modules, and each pytest-xdist worker's share of the cores."""
+
+import os
 
 import pytest
 import torch
+
+
+def pytest_configure(config):
+    """Under pytest-xdist (the default, `-n auto`), every worker gets its share of the cores for torch
+    and, through OMP_NUM_THREADS, for the programs the tests start: N workers each running torch on
+    every core would fight for them (measured: 400 PD steps of 3 bodies take 41 s with 2 threads on a
+    busy 2-core machine, 3 s with 1)."""
+    workers = os.environ.get("PYTEST_XDIST_WORKER_COUNT")
+    if workers:
+        share = max(1, len(os.sched_getaffinity(0)) // int(workers))
+        torch.set_num_threads(share)
+        os.environ["OMP_NUM_THREADS"] = str(share)
 
 # Absolute tolerances by dtype for quantities of order one (angles in rad, unit vectors).
 TOL = {torch.float32: 2e-5, torch.float64: 1e-11}
@@ -15,6 +30,16 @@ def dtype(request):
 @pytest.fixture
 def tol(dtype):
     return TOL[dtype]
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """One torch thread for a module of small-batch runs, where a second thread only waits for a core
+    (use with ``pytestmark = pytest.mark.usefixtures("one_thread")``)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 @pytest.fixture

@@ -40,12 +40,7 @@ def world():
     return world_from_config(smoke().world)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # small batches: see conftest
 
 
 # ---- the eye map -------------------------------------------------------------------------------------
@@ -228,10 +223,15 @@ def test_fly_program_writes_the_example_of_one_controller(tmp_path, capsys):
             "--animation.format", "gif", "--animation.fps", "20", "--animation.panel_height", "32",
             "--out", str(tmp_path), "--progress", "false"]  # fmt: skip
     assert fly_main(argv) == 0
-    assert {p.name for p in tmp_path.iterdir()} == {"pd.gif", "config.yaml"}
+    assert {p.name for p in tmp_path.iterdir()} == {"pd.gif", "config.yaml", "run.json", ".hebbvision.lock"}
     assert str(tmp_path / "pd.gif") in capsys.readouterr().out
     with Image.open(tmp_path / "pd.gif") as gif:
         assert gif.n_frames == 7 and gif.size == (3 * 64 + 42 + 3 * 4, 14 + 32)  # 0.3 s at 20 fps, t = 0 too
+    # the same directory again: refused (nothing lost), unless --overwrite, which replaces the old videos
+    assert fly_main(argv) == 2 and "--overwrite" in capsys.readouterr().err
+    other = [*argv, "--eval.controllers", "[none]", "--overwrite"]
+    assert fly_main(other) == 0
+    assert {p.name for p in tmp_path.iterdir() if p.suffix == ".gif"} == {"none.gif"}
     bad = [*argv[:-4], "--animation.fps", "0", "--out", str(tmp_path / "x")]
     assert fly_main(bad) == 2 and not (tmp_path / "x").exists()  # a bad value: one line, status 2
     assert "animation.fps = 0 is not allowed" in capsys.readouterr().err

@@ -34,12 +34,7 @@ def smoke(*overrides):
     return load_config(SMOKE, list(overrides))
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # small batches: see conftest
 
 
 @pytest.fixture(scope="module")

@@ -44,14 +44,7 @@ def smoke(*overrides):
     return load_config(SMOKE, list(overrides))
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """These runs are small batches: on a busy 2-core machine torch's second thread only waits for a core
-    (measured: 400 PD steps of 3 bodies take 41 s with 2 threads, 3 s with 1)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # small batches: see conftest
 
 
 # ---- statistics ------------------------------------------------------------------------------------

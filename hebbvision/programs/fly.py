@@ -7,7 +7,8 @@ written as animations, without the Monte Carlo runs; and the animation step the 
 Every controller of ``eval.controllers`` (``checkpoint`` = each ``--checkpoint``) starts from the eval's
 example initial condition (``eval.example_rot_deg``, ``eval.example_trans_m``, seeded by ``run.seed``:
 the eval's own pose) and flies ``eval.duration`` s at ``eval.subrays``; ``animation.*`` says how the
-videos look. DIR gets LABEL.mp4 per controller, side_by_side.mp4 and config.yaml.
+videos look. DIR gets LABEL.mp4 per controller, side_by_side.mp4, config.yaml and run.json; a directory
+that holds another run is refused unless --overwrite (then its earlier videos are replaced).
 """
 
 from __future__ import annotations
@@ -19,29 +20,36 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ..animation import FlightAnimator, FlightRecorder, frame_schedule
-from ..config import parse_args, save_config, with_subrays
+from ..config import with_subrays
 from ..evaluation import Level, build_controllers, check_goal, closed_loop, initial_poses
 from ..eye_faults import eye_from_config
+from ..rundir import RunDir
 from ..scenes import world_from_config
 from ..simulator import Simulator
+from .options import parse_program
 
 __all__ = ["FlyOptions", "main", "write_animations"]
 
 PROG = "hebbvision-fly"
+VIDEO_SUFFIXES = (".mp4", ".gif")
+"""What --overwrite replaces besides config.yaml and run.json: the earlier run's videos, whatever their
+controllers' labels were."""
 
 
 @dataclass
 class FlyOptions:
     """Options of hebbvision-fly besides the config."""
 
-    out: str = "runs/latest"
-    """Output directory (created): LABEL.mp4 (or .gif) per controller, side_by_side.mp4, config.yaml."""
+    out: str | None = None
+    """Output directory: LABEL.mp4 (or .gif) per controller, side_by_side.mp4, config.yaml, run.json.
+    Default: a fresh runs/fly-N; a directory that holds another run is refused unless --overwrite."""
+    overwrite: bool = False
+    """Replace the earlier flight videos in --out."""
     progress: bool = True
     """Show a progress bar."""
 
 
-def _add_options(parser) -> None:
-    parser.add_class_arguments(FlyOptions, None, instantiate=False)
+def _add_checkpoint_option(parser) -> None:
     parser.add_argument(
         "--checkpoint", action="append", type=str, default=None,
         help="A learned controller (checkpoint.safetensors); repeat for several.",
@@ -61,18 +69,19 @@ def write_animations(directory: Path, cfg, world, eye, goal, flights: dict, writ
 def main(argv: list[str] | None = None) -> int:
     """Fly the eval's convergent example with every controller and write its flight animations."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    cfg, options = parse_args(argv, PROG, main.__doc__, extra=_add_options)
-    out, ev = Path(options["out"]), cfg.eval
+    cfg, options = parse_program(argv, PROG, main.__doc__, extra=(FlyOptions, _add_checkpoint_option))
+    ev = cfg.eval
     eye = eye_from_config(cfg.eye)
     controllers = build_controllers(cfg, eye, options["checkpoint"] or [])
     world = world_from_config(cfg.world, ev.goal_position)
     flights = {}
-    with Simulator(with_subrays(cfg, ev.subrays), world=world, eye=eye) as sim:
+    claim = RunDir.claim(options["out"], PROG, _outputs(options["out"]), overwrite=options["overwrite"])
+    with claim as run, Simulator(with_subrays(cfg, ev.subrays), world=world, eye=eye) as sim:
         goal = sim.goal()
         check_goal(sim, goal)
         example = Level("example", ev.example_rot_deg, ev.example_trans_m)
         r, p = initial_poses(sim, goal, example, 1, cfg.run.seed)  # the eval's example (runs.plan_runs)
-        save_config(cfg, out / "config.yaml")
+        run.start(cfg)
         stride, count = frame_schedule(cfg.animation, sim.dt, ev.duration)
         steps = max(1, round(ev.duration / sim.dt))
         with tqdm(total=steps * len(controllers), unit="step", disable=not options["progress"]) as bar:
@@ -81,6 +90,12 @@ def main(argv: list[str] | None = None) -> int:
                 closed_loop(sim, e.module, r, p, ev.duration, record=False, goal=goal,
                             on_step=lambda: bar.update(1), observe=recorder)  # fmt: skip
                 flights[e.label] = recorder.record(sim.dt)
-    for path in write_animations(out, cfg, world, eye, goal, flights).values():
-        print(path)
+        for path in write_animations(run.path, cfg, world, eye, goal, flights).values():
+            print(path)
     return 0
+
+
+def _outputs(out: str | None) -> tuple[str, ...]:
+    """The names an earlier fly run left in ``out`` (its videos, config.yaml, run.json)."""
+    found = sorted(p.name for p in Path(out).glob("*") if p.suffix in VIDEO_SUFFIXES) if out else []
+    return ("config.yaml", "run.json", *found)
