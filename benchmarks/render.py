@@ -71,6 +71,18 @@ def case(world, eye, rot, pos, k: int, rounds: int = 6) -> dict:
     }
 
 
+def raw_rate(world, eye, rot, pos, rounds: int = 6) -> float:
+    """Best-of-``rounds`` rays/s of one raw Embree core: one ``scene.run`` of pre-made float32 rays, K = 1."""
+    renderer = make_renderer(world, eye, subrays=1, backend="embree")
+    dirs = torch.einsum("bij,nkj->bnki", rot, renderer.subray_directions).reshape(-1, 3)
+    renderer.close()
+    origins = pos[:, None, :].expand(-1, eye.n, 3).reshape(-1, 3)
+    o = np.ascontiguousarray(origins.numpy(), dtype=np.float32)
+    d = np.ascontiguousarray(dirs.numpy(), dtype=np.float32)
+    scene = build_scene(world.vertices, world.faces)
+    return max(len(o) / best_seconds(lambda: scene.run(o, d, output=1), repeats=1) for _ in range(rounds))
+
+
 def main() -> None:
     cfg = load_config("configs/forest.yaml", ["--render.backend", "embree", "--optics.subrays", "1"])
     with Simulator(cfg) as sim:

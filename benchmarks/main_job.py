@@ -1,0 +1,78 @@
+"""The main job end to end (README's *Two commands*: bootstrap on configs/forest.yaml, then the eval
+defaults), timed with the raw Embree rate of the same sitting before and after; prints one JSON line.
+
+Both halves are bound by rendering, so the time scales with the inverse of the raw one-core Embree rate,
+which drifts by 2x between machines and sittings; ``normalized_minutes`` is the time this run would take
+on a machine whose raw rate is ``--reference`` (default 3.68 M rays/s: issue 18's machine), using the mean
+of the two raw rates. Target (issues 13, 14, 16): the main job <= 15 min.
+
+    python benchmarks/main_job.py [--out DIR] [--reference RAYS_PER_S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from render import raw_rate
+
+from hebbvision import load_config
+from hebbvision.simulator import Simulator
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def raw_one_core() -> float:
+    """Rays/s of one raw Embree core on render.py's rays (forest, B = 256 random poses, K = 1)."""
+    cfg = load_config(ROOT / "configs/forest.yaml", ["--render.backend", "embree", "--optics.subrays", "1"])
+    with Simulator(cfg) as sim:
+        rot, pos = sim.random_free_poses(256, torch.Generator().manual_seed(0))
+        return raw_rate(sim.world, sim.eye, rot, pos)
+
+
+def timed(command: list[str]) -> float:
+    start = time.perf_counter()
+    subprocess.run(command, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=Path, help="run directory (default: a temporary one, removed)")
+    parser.add_argument("--reference", type=float, default=3.68e6, help="raw rays/s to normalize to")
+    args = parser.parse_args()
+    bin_dir = Path(sys.executable).parent
+    with tempfile.TemporaryDirectory() as tmp:
+        out = args.out or Path(tmp) / "forest"
+        loadavg = os.getloadavg()[0]
+        before = raw_one_core()
+        programs = {name: str(bin_dir / f"hebbvision-{name}") for name in ("train", "eval")}
+        config, quiet = ["--config", "configs/forest.yaml"], ["--progress", "false"]
+        train = timed([programs["train"], *config, "--out", str(out), *quiet])
+        checkpoint = str(out / "checkpoint.safetensors")
+        evaluate = timed([programs["eval"], "--checkpoint", checkpoint, *config, "--out", str(out / "eval"),
+                          *quiet])
+        after = raw_one_core()
+        summary = json.loads((out / "summary.json").read_text())
+    total, raw = train + evaluate, (before + after) / 2
+    print(json.dumps({
+        "benchmark": "main_job", "cpus": len(os.sched_getaffinity(0)),
+        "loadavg_1min_before": round(loadavg, 2),
+        "train_s": round(train, 1), "eval_s": round(evaluate, 1), "total_s": round(total, 1),
+        "minutes": round(total / 60, 2), "raw_embreex_rays_per_s_before": round(before),
+        "raw_embreex_rays_per_s_after": round(after), "reference_rays_per_s": args.reference,
+        "normalized_minutes": round(total / 60 * raw / args.reference, 2), "target_minutes": 15,
+        "episodes_per_second": summary["episodes_per_second"], "cosine_tau": summary["cosine_tau"],
+        "loadavg_1min": round(os.getloadavg()[0], 2),
+    }))  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
