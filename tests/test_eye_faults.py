@@ -11,11 +11,18 @@ from hebbvision import load_config
 from hebbvision.config import ConfigError, FaultConfig
 from hebbvision.control import law_from_config
 from hebbvision.evaluation import SensorCorrected
-from hebbvision.evaluation.faults import arms_from_summaries, fault_rows, fault_table, lighting_table
+from hebbvision.evaluation.faults import (
+    arms_from_summaries,
+    fault_figure,
+    fault_rows,
+    fault_table,
+    lighting_table,
+)
 from hebbvision.eye import get_eye
 from hebbvision.eye_faults import apply_faults, calibrated_eye, eye_from_config
 from hebbvision.eye_operators import tangent_basis
 from hebbvision.simulator import Lighting, Simulator
+from hebbvision.tb import figure_image
 
 ALL = [
     FaultConfig("jitter", 2.0, 1),
@@ -210,6 +217,8 @@ def test_the_fault_tables_compare_each_law_with_itself_on_the_perfect_eye_run_by
     assert pd["delta"] == -0.5 and pd["p_vs_perfect"] == pytest.approx(2 * 0.5**10)  # 10 discordant runs
     assert rows[("dead", "pd@true")]["delta"] == 0  # compared with pd on the perfect eye
     assert "dead 10 %" in fault_table(arms) and "×2" in lighting_table(arms)
+    image = figure_image(fault_figure(arms))  # the figure hebbvision-fault-table --figure writes
+    assert image.ndim == 3 and image.shape[2] == 3 and image.std() > 0
     with pytest.raises(ValueError, match="do not share initial conditions"):
         other = _summary([], {"hebbian": ones})
         other["config"]["run"]["seed"] = 1

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import matplotlib.pyplot as plt
 import numpy as np
 import torch
 from matplotlib.figure import Figure
@@ -227,7 +228,7 @@ def fault_figure(arms: list[Arm]) -> Figure:
     with its Wilson 95 % interval."""
     rows = fault_rows(arms)
     kinds = sorted({r["fault"] for r in rows} - {"none"})
-    fig = Figure(figsize=(4.2 * max(1, len(kinds)), 3.6), layout="constrained")
+    fig = plt.figure(figsize=(4.2 * max(1, len(kinds)), 3.6), layout="constrained")  # with an Agg canvas
     axes = fig.subplots(1, max(1, len(kinds)), squeeze=False)[0]
     base = {r["controller"]: r for r in rows if r["fault"] == "none"}
     for ax, kind in zip(axes, kinds):
