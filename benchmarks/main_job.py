@@ -20,21 +20,14 @@ import tempfile
 import time
 from pathlib import Path
 
-import torch
-from render import raw_rate
-
-from hebbvision import load_config
-from hebbvision.simulator import Simulator
+from render import forest_poses, raw_rate
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def raw_one_core() -> float:
     """Rays/s of one raw Embree core on render.py's rays (forest, B = 256 random poses, K = 1)."""
-    cfg = load_config(ROOT / "configs/forest.yaml", ["--render.backend", "embree", "--optics.subrays", "1"])
-    with Simulator(cfg) as sim:
-        rot, pos = sim.random_free_poses(256, torch.Generator().manual_seed(0))
-        return raw_rate(sim.world, sim.eye, rot, pos)
+    return raw_rate(*forest_poses())
 
 
 def timed(command: list[str]) -> float:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -37,10 +38,7 @@ def case(world, eye, rot, pos, k: int, rounds: int = 6) -> dict:
     single = make_renderer(world, eye, subrays=k, backend="embree")
     multi = make_renderer(world, eye, subrays=k, backend="embree-mp")
     processes = multi.caster.num_workers + 1
-    dirs = torch.einsum("bij,nkj->bnki", rot, single.subray_directions).reshape(-1, 3)
-    origins = pos[:, None, None, :].expand(-1, eye.n, k, 3).reshape(-1, 3)
-    o = np.ascontiguousarray(origins.numpy(), dtype=np.float32)
-    d = np.ascontiguousarray(dirs.numpy(), dtype=np.float32)
+    o, d = raw_rays(single.subray_directions, rot, pos)
     scene = build_scene(world.vertices, world.faces)
     limit = RawProcesses(world.vertices, world.faces, o, d, processes)
     contenders = {
@@ -71,23 +69,36 @@ def case(world, eye, rot, pos, k: int, rounds: int = 6) -> dict:
     }
 
 
+def raw_rays(subray_directions, rot, pos) -> tuple[np.ndarray, np.ndarray]:
+    """(n, K, 3) sub-ray directions, (B, 3, 3), (B, 3) poses -> float32 origins and directions (B·n·K, 3):
+    the rays the raw contenders cast."""
+    dirs = torch.einsum("bij,nkj->bnki", rot, subray_directions).reshape(-1, 3)
+    n, k = subray_directions.shape[:2]
+    origins = pos[:, None, None, :].expand(-1, n, k, 3).reshape(-1, 3)
+    return (np.ascontiguousarray(origins.numpy(), dtype=np.float32),
+            np.ascontiguousarray(dirs.numpy(), dtype=np.float32))  # fmt: skip
+
+
+def forest_poses():
+    """The benchmark's scene: forest world, the fly's eye, B = 256 random free poses (seed 0)."""
+    config = Path(__file__).resolve().parents[1] / "configs" / "forest.yaml"  # from any directory
+    cfg = load_config(config, ["--render.backend", "embree", "--optics.subrays", "1"])
+    with Simulator(cfg) as sim:
+        rot, pos = sim.random_free_poses(256, torch.Generator().manual_seed(0))
+        return sim.world, sim.eye, rot, pos
+
+
 def raw_rate(world, eye, rot, pos, rounds: int = 6) -> float:
     """Best-of-``rounds`` rays/s of one raw Embree core: one ``scene.run`` of pre-made float32 rays, K = 1."""
     renderer = make_renderer(world, eye, subrays=1, backend="embree")
-    dirs = torch.einsum("bij,nkj->bnki", rot, renderer.subray_directions).reshape(-1, 3)
+    o, d = raw_rays(renderer.subray_directions, rot, pos)
     renderer.close()
-    origins = pos[:, None, :].expand(-1, eye.n, 3).reshape(-1, 3)
-    o = np.ascontiguousarray(origins.numpy(), dtype=np.float32)
-    d = np.ascontiguousarray(dirs.numpy(), dtype=np.float32)
     scene = build_scene(world.vertices, world.faces)
     return max(len(o) / best_seconds(lambda: scene.run(o, d, output=1), repeats=1) for _ in range(rounds))
 
 
 def main() -> None:
-    cfg = load_config("configs/forest.yaml", ["--render.backend", "embree", "--optics.subrays", "1"])
-    with Simulator(cfg) as sim:
-        rot, pos = sim.random_free_poses(256, torch.Generator().manual_seed(0))
-        world, eye = sim.world, sim.eye
+    world, eye, rot, pos = forest_poses()
     result = {"benchmark": "render", "world": "forest", "faces": world.n_faces, "ommatidia": eye.n,
               "batch": 256, "cpus": len(os.sched_getaffinity(0)), "torch_threads": torch.get_num_threads(),
               "loadavg_1min_before": round(os.getloadavg()[0], 2)}
