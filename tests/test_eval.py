@@ -31,6 +31,7 @@ from hebbvision.evaluation import (
 from hebbvision.evaluation.stats import mcnemar_exact, median_all, paired_tests
 from hebbvision.eye_faults import eye_from_config
 from hebbvision.geometry import DEG, rotation_distance
+from hebbvision.programs import evaluate as evaluate_program
 from hebbvision.programs.cli import eval_main
 from hebbvision.programs.evaluate import evaluate
 from hebbvision.scenes import world_from_config
@@ -386,6 +387,71 @@ def test_cli_writes_summary_figures_and_tensorboard(cli_run, checkpoints):
     assert [line.split(" | ")[1] for line in table[2:]] == ["hebbian", "pd", "photometric", "none"]
     none = summary["controllers"]["none"]
     assert none["overall_success_rate"] == 0.0  # every level lies outside the success region
+
+
+def test_work_items_round_trip_through_their_files(tmp_path):
+    from hebbvision.animation import FlightRecord
+    from hebbvision.evaluation.items import ItemStore
+
+    y = np.zeros((3, 5), np.float32)
+    flight = FlightRecord(np.arange(3.0), np.eye(3)[None].repeat(3, 0), np.ones((3, 3)), y)
+    item = {"success": torch.tensor([True, False]), "final_rot": torch.tensor([0.5, float("inf")]),
+            "seconds": 1.25, "agent_steps": 7,
+            "example": {"t": np.arange(4.0), "flight": flight}}  # fmt: skip
+    store = ItemStore(tmp_path, {"config": "x"}, resume=False)
+    store.save("k_p 2", "hebbian ab12", 3, item)
+    assert store.load("k_p 2", "hebbian ab12", 3) is None  # a fresh evaluation reads nothing back
+    back = ItemStore(tmp_path, {"config": "x"}, resume=False)
+    back.resume = True
+    assert back.load("k_p 2", "hebbian cd34", 3) is None  # another checkpoint under that label: fly again
+    got = back.load("k_p 2", "hebbian ab12", 3)
+    assert got["success"].tolist() == [True, False] and got["final_rot"].tolist() == [0.5, float("inf")]
+    assert (got["seconds"], got["agent_steps"]) == (1.25, 7) and type(got["agent_steps"]) is int
+    assert np.array_equal(got["example"]["t"], np.arange(4.0))
+    assert got["example"]["flight"].y.dtype == np.float32
+    assert back.load("eval", "hebbian ab12", 3) is None and back.resumed == 1
+
+
+def test_an_interrupted_evaluation_resumes_to_the_same_summary(cli_run, checkpoints, tmp_path, monkeypatch):
+    """Killed after 3 of its 8 work items, the evaluation resumes with --resume, flies only the other 5
+    and writes the summary of the uninterrupted run; another config is refused; a controller added on
+    resume is the only one flown."""
+    out_one, _ = cli_run
+    out = tmp_path / "interrupted"
+    argv = ["--checkpoint", str(checkpoints["plain"]), "--sim.batch_size", "8", "--out", str(out),
+            "--progress", "false"]  # fmt: skip
+    flown, real = [], evaluate_program.run_item
+
+    def interrupted_after_three(*args, **kw):
+        if len(flown) == 3:
+            raise KeyboardInterrupt
+        flown.append(1)
+        return real(*args, **kw)
+
+    monkeypatch.setattr(evaluate_program, "run_item", interrupted_after_three)
+    assert eval_main(argv) == 130 and not (out / "summary.json").exists()
+    assert len(list((out / "items").glob("*.npz"))) == 3
+    monkeypatch.setattr(evaluate_program, "run_item", real)
+    assert eval_main([*argv, "--eval.duration", "0.5", "--resume"]) == 2  # another config: refused
+    first = [*argv, "--eval.controllers", "[checkpoint, pd, none]", "--resume"]
+    assert eval_main(first) == 0  # finishes hebbian and pd (flown 2 items, none costs nothing)
+    one = json.loads((out_one / "summary.json").read_text())
+    two = json.loads((out / "summary.json").read_text())
+    assert set(json.loads((out / "summary.json").read_text())["controllers"]) == {"hebbian", "pd", "none"}
+    assert eval_main([*argv, "--resume"]) == 0  # photometric added: only its 2 items are flown
+    two = json.loads((out / "summary.json").read_text())
+    assert two["resumed_items"] == 6 and one["resumed_items"] == 0
+    for label, entry in one["controllers"].items():
+        assert two["controllers"][label]["runs"] == entry["runs"], label
+        assert two["controllers"][label]["example"] == entry["example"], label
+    assert two["paired_tests"] == one["paired_tests"]
+    assert len(json.loads((out / "run.json").read_text())["resumed"]) == 2
+
+
+def test_resume_without_an_interrupted_evaluation_is_a_clear_error(tmp_path, capsys):
+    out = tmp_path / "nothing"
+    assert eval_main(["--config", str(SMOKE), "--out", str(out), "--resume"]) == 2
+    assert "no interrupted evaluation" in capsys.readouterr().err and not out.exists()
 
 
 def test_wrong_eye_checkpoint_is_refused_and_nothing_is_lost(checkpoints, tmp_path):

@@ -39,9 +39,19 @@ from ..evaluation import (
 )
 from ..evaluation.certificate import probe
 from ..evaluation.figures import certificate_figure, convergent_figure, roa_figure
+from ..evaluation.items import ItemStore, controller_identity, evaluation_key
 from ..evaluation.table import basin_extent, level_table, markdown_table
 from ..eye_faults import eye_from_config
-from ..rundir import RunDir, atomic_write_text, claimed, distributed, gather_objects, open_writer, write_json
+from ..rundir import (
+    RunDir,
+    atomic_write_text,
+    claimed,
+    distributed,
+    gather_objects,
+    open_writer,
+    sum_over_ranks,
+    write_json,
+)
 from ..scenes import world_from_config
 from ..simulator import Lighting, Simulator
 from ..tb import figure_image
@@ -51,7 +61,7 @@ from .options import parse_program
 __all__ = ["OUTPUTS", "EvalOptions", "evaluate", "main"]
 
 PROG = "hebbvision-eval"
-OUTPUTS = ("summary.json", "results.md", "config.yaml", "run.json", "figures", "tb", "animations")
+OUTPUTS = ("summary.json", "results.md", "config.yaml", "run.json", "figures", "tb", "animations", "items")
 """What an evaluation writes in its directory."""
 
 
@@ -65,6 +75,10 @@ class EvalOptions:
     run's directory: evaluate into e.g. runs/forest/eval)."""
     overwrite: bool = False
     """Replace the earlier evaluation in --out (its files are removed once this one has started)."""
+    resume: bool = False
+    """Continue the interrupted evaluation in --out: the work items it finished (--out/items) are kept and
+    only the others are flown. Refused unless the config is the same; controllers (eval.controllers,
+    --checkpoint) may be added, and only theirs are flown."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -86,24 +100,27 @@ def evaluate(
     checkpoints=(),
     progress: bool = True,
     overwrite: bool = False,
+    resume: bool = False,
 ) -> dict:
     """Evaluate ``cfg.eval.controllers`` (with the ``checkpoints`` for ``checkpoint``) in ``cfg``'s world;
     writes DIR/summary.json, DIR/results.md, DIR/figures, DIR/tb on rank 0 and returns the summary ({} on
     other ranks).
 
     ``out``: the run directory (``hebbvision.rundir.RunDir``; None: a fresh runs/eval-N); ``overwrite``
-    replaces an earlier evaluation there. Raises RunDirError / EvalSetupError / CheckpointError before any
-    simulation if the setup is wrong.
+    replaces an earlier evaluation there; ``resume`` continues the interrupted one there, flying only the
+    work items it did not finish (``hebbvision.evaluation.items``). Raises RunDirError / EvalSetupError /
+    CheckpointError before any simulation if the setup is wrong.
     """
-    with claimed(out, PROG, OUTPUTS, overwrite=overwrite) as run:
-        return _evaluate(cfg, run, checkpoints, progress)
+    with claimed(out, PROG, OUTPUTS, overwrite=overwrite, continuing=resume) as run:
+        return _evaluate(cfg, run, checkpoints, progress, resume)
 
 
-def _evaluate(cfg: Config, run: RunDir, checkpoints, progress: bool) -> dict:
+def _evaluate(cfg: Config, run: RunDir, checkpoints, progress: bool, resume: bool = False) -> dict:
     start = time.perf_counter()
     rank, world_size = distributed()
     eye = eye_from_config(cfg.eye)  # the true eye: the one rendered through and learned with
     controllers = build_controllers(cfg, eye, list(checkpoints))  # fails fast: names, orders, eyes
+    store = ItemStore(run.path, evaluation_key(cfg), resume)  # fails fast: nothing to resume
     ev, out = cfg.eval, run.path
     world = world_from_config(cfg.world, ev.goal_position)
     sim_cfg = with_subrays(cfg, ev.subrays)
@@ -124,8 +141,10 @@ def _evaluate(cfg: Config, run: RunDir, checkpoints, progress: bool) -> dict:
                     controllers, certificates, cfg, cfg.control.k_p, cfg.control.k_d
                 )
         run.start(cfg)  # only now: a setup error leaves an existing DIR untouched (rank 0 writes)
+        if rank == 0:
+            store.begin()
         frames = frame_schedule(cfg.animation, sim.dt, ev.duration) if cfg.animation.enabled else None
-        fly_all = _Flights(sim, goal, controllers, r0, p0, ev, rank, world_size, progress)
+        fly_all = _Flights(sim, goal, controllers, r0, p0, ev, rank, world_size, progress, store)
         results = fly_all(modules, "eval", frames)
         sweep = {}
         for k_p in ev.gain_sweep:  # the same runs again, every law matched to another stiffness
@@ -133,6 +152,7 @@ def _evaluate(cfg: Config, run: RunDir, checkpoints, progress: bool) -> dict:
             swept = matching.match(controllers, certificates, cfg, k_p, k_d)[0]
             sweep[k_p] = (k_d, fly_all(swept, f"k_p {k_p:g}"))
         goal_position = goal.position.tolist()
+    resumed = sum_over_ranks(store.resumed)  # every rank takes part in the reduction
     gathered = gather_objects((results, sweep), world_size)
     if rank != 0:
         return {}
@@ -145,11 +165,9 @@ def _evaluate(cfg: Config, run: RunDir, checkpoints, progress: bool) -> dict:
     if ev.gain_sweep:
         summary["gain_sweep"] = _sweep_summary(gathered, controllers, levels, index, n_batches)
     summary["world_size"] = world_size
+    summary["resumed_items"] = resumed  # work items read back from DIR/items, not flown (--resume)
     summary["seconds"] = round(time.perf_counter() - start, 3)
     _write(out, cfg, summary, {e.label: merged[(c, 0)]["example"] for c, e in enumerate(controllers)})
-    if frames is not None:
-        _animate(out, cfg, world, eye, goal, {e.label: merged[(c, 0)]["example"]["flight"]
-                                              for c, e in enumerate(controllers)})  # fmt: skip
     if frames is not None:
         _animate(out, cfg, world, eye, goal, {e.label: merged[(c, 0)]["example"]["flight"]
                                               for c, e in enumerate(controllers)})  # fmt: skip
@@ -171,8 +189,9 @@ def _lit(world, ev):
 class _Flights:
     """Fly every (controller, batch) work item of this rank: (c, j) -> ``run_item`` results."""
 
-    def __init__(self, sim, goal, controllers, r0, p0, ev, rank, world_size, progress):
+    def __init__(self, sim, goal, controllers, r0, p0, ev, rank, world_size, progress, store):
         self.sim, self.goal, self.controllers, self.r0, self.p0, self.ev = sim, goal, controllers, r0, p0, ev
+        self.store = store  # finished items are written there; with --resume, read back from there
         size = sim.cfg.sim.batch_size
         self.batches = [slice(s, min(s + size, len(r0))) for s in range(0, len(r0), size)]
         items = [(c, j) for c in range(len(controllers)) for j in range(len(self.batches))]
@@ -192,9 +211,16 @@ class _Flights:
             for c, j in self.mine:
                 label = self.controllers[c].label
                 bar.set_postfix(controller=label, batch=j)
+                who = controller_identity(self.controllers[c])
+                done = self.store.load(desc, who, j)
+                if done is not None:
+                    results[(c, j)] = done
+                    bar.update(steps)
+                    continue
                 sl = self.batches[j]
                 results[(c, j)] = run_item(self.sim, self.goal, modules[label], self.r0[sl], self.p0[sl],
                                            self.ev, j == 0, lambda: bar.update(1), frames)  # fmt: skip
+                self.store.save(desc, who, j, results[(c, j)])
         finally:
             bar.close()
         return results
@@ -316,8 +342,10 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmpdir:
         argv = _checkpoint_base(argv, tmpdir)
         cfg, options = parse_program(argv, PROG, main.__doc__, extra=(EvalOptions, _add_checkpoint_option))
-    with RunDir.claim(options["out"], PROG, OUTPUTS, overwrite=options["overwrite"]) as run:
-        summary = evaluate(cfg, run, options["checkpoint"] or (), progress=options["progress"])
+    with RunDir.claim(options["out"], PROG, OUTPUTS, overwrite=options["overwrite"],
+                      continuing=options["resume"]) as run:  # fmt: skip
+        summary = evaluate(cfg, run, options["checkpoint"] or (), progress=options["progress"],
+                           resume=options["resume"])  # fmt: skip
     out = run.path
     if summary:
         keys = ("overall_success_rate", "median_final_rot_err_deg", "median_final_trans_err_m",
