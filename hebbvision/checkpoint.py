@@ -226,6 +226,7 @@ def _controller(path, tensors: dict, meta: dict, cfg: Config, device):
         name=meta.get("kind", "learned"),
         y_offset=tensors.get("y_offset"),
         device=device,
+        motion_saturation=meta.get("motion_saturation"),  # None in older checkpoints: off, as they were
     )
     ctrl.checkpoint_meta = meta
     return ctrl.to(device)

@@ -1,6 +1,6 @@
 """Issue 14's arms: one checkpoint's Hebbian sums formed into tensors with other settings (JSON lines).
 
-    python reproduce/force_tensor_arms.py CHECKPOINT [--subrays K] [--states 64]
+    python reproduce/force_tensor_arms.py CHECKPOINT [--subrays K] [--states 64] [--only TEXT ...]
 
 Every arm re-forms A and B from the *same* accumulated sums and calibration reservoirs (no episode is
 flown), exactly as ``hebbvision-train --resume CHECKPOINT --allow_changes ...`` would, and reports on the
@@ -11,7 +11,8 @@ same held-out states (pure rotation, pure translation, both) rendered at K sub-r
   pure translation states);
 - ``stable`` / ``max_re``: the linearized closed loop's certificate (largest real part of its eigenvalues);
 - ``block_cosines``: cosine of each 3 x 3 stiffness and damping block to the PD law's, ``gains``: their
-  mean diagonal (the PD law's are printed in the first line).
+  mean diagonal (the PD law's are printed in the first line, and the known-geometry estimators' cosines
+  with the motion saturation of the saturated arms, ``known_geometry_saturated``).
 The geometry (directions, the PD law) is used here only to *score* the arms, never to form them, except
 in the Remark 3 arm, which is the paper's shortcut N = s x M.
 """
@@ -31,18 +32,22 @@ from hebbvision.learning.calibration import Reservoir
 from hebbvision.learning.forming import cross_with_directions, finish_tensors, locality_mask
 from hebbvision.simulator import Simulator
 
-ARMS = [  # name, normalization, ridge, locality, remark3
-    ("dense P^-1 (the earlier default)", "inverse-covariance", 0.01, None, False),
-    ("dense, no normalization", "none", 0.0, None, False),
-    ("dense P (Algorithm 1's A = P M)", "covariance", 0.0, None, False),
-    ("Remark 3 (N = s x M, P^-1)", "inverse-covariance", 0.01, None, True),
-    ("P^-1, locality 7", "inverse-covariance", 0.01, 7, False),
-    ("P^-1 ridge 1, locality 7", "inverse-covariance", 1.0, 7, False),
-    ("no normalization, locality 3", "none", 0.0, 3, False),
-    ("no normalization, locality 5", "none", 0.0, 5, False),
-    ("no normalization, locality 7 (the default)", "none", 0.0, 7, False),
-    ("no normalization, locality 13", "none", 0.0, 13, False),
-    ("no normalization, locality 25", "none", 0.0, 25, False),
+SATURATION = 4.0
+"""The saturated arms' ``bootstrap.motion_saturation``."""
+ARMS = [  # name, normalization, ridge, locality, remark3, motion saturation
+    ("dense P^-1 (the earlier default)", "inverse-covariance", 0.01, None, False, None),
+    ("dense, no normalization", "none", 0.0, None, False, None),
+    ("dense P (Algorithm 1's A = P M)", "covariance", 0.0, None, False, None),
+    ("Remark 3 (N = s x M, P^-1)", "inverse-covariance", 0.01, None, True, None),
+    ("P^-1, locality 7", "inverse-covariance", 0.01, 7, False, None),
+    ("P^-1 ridge 1, locality 7", "inverse-covariance", 1.0, 7, False, None),
+    ("no normalization, locality 3", "none", 0.0, 3, False, None),
+    ("no normalization, locality 5", "none", 0.0, 5, False, None),
+    ("no normalization, locality 7", "none", 0.0, 7, False, None),
+    ("no normalization, locality 13", "none", 0.0, 13, False, None),
+    ("no normalization, locality 25", "none", 0.0, 25, False, None),
+    ("no normalization, locality 7, motion saturation 4 (the default)", "none", 0.0, 7, False, SATURATION),
+    ("Remark 3 (N = s x M, P^-1), motion saturation 4", "inverse-covariance", 0.01, None, True, SATURATION),
 ]
 
 
@@ -57,7 +62,7 @@ def sums(tensors: dict, n: int, calibration_samples: int) -> tuple[HebbianAccumu
     return acc, reservoirs
 
 
-def formed(acc, reservoirs, directions, normalization, ridge, locality, remark3) -> dict:
+def formed(acc, reservoirs, directions, normalization, ridge, locality, remark3, saturation) -> dict:
     """The same steps as ``Bootstrapper.tensors`` with these settings."""
     a_raw, b_raw = acc.tensors(normalization, ridge, True)
     if remark3:
@@ -67,7 +72,7 @@ def formed(acc, reservoirs, directions, normalization, ridge, locality, remark3)
     if locality is not None:
         mask = locality_mask(acc.P(), locality).to(a_raw.dtype)[:, None, :]
         a_raw, b_raw = a_raw * mask, b_raw * mask
-    return finish_tensors(a_raw, b_raw, acc.mean_image().float(), reservoirs)
+    return finish_tensors(a_raw, b_raw, acc.mean_image().float(), reservoirs, saturation)
 
 
 def main() -> None:
@@ -75,6 +80,8 @@ def main() -> None:
     args.add_argument("checkpoint")
     args.add_argument("--subrays", type=int, default=4, help="K of the held-out renders and the probe")
     args.add_argument("--states", type=int, default=64, help="held-out states per motion")
+    args.add_argument("--only", nargs="*", default=None,
+                      help="only the arms whose names contain one of these")
     opts = args.parse_args()
 
     tensors, meta = load_checkpoint(opts.checkpoint)
@@ -89,12 +96,19 @@ def main() -> None:
     reference = certify(gain_matrix(pd, probed, cfg), cfg)
     w, v = velocity_cosines(pd, held["rotation"], held["translation"])
     head = {"K": opts.subrays, "known_geometry": {"omega": round(w, 3), "v": round(v, 3)}}
+    pd.motion_saturation = SATURATION
+    w, v = velocity_cosines(pd, held["rotation"], held["translation"])
+    pd.motion_saturation = None
+    head["known_geometry_saturated"] = {"omega": round(w, 3), "v": round(v, 3)}
     head["pd_gains"] = {k: round(x, 3) for k, x in reference.as_dict()["mean_gains"].items()}
     print(json.dumps(head), flush=True)
 
     for name, *settings in ARMS:
+        if opts.only is not None and not any(text in name for text in opts.only):
+            continue
         t = formed(acc, reservoirs, sim.eye.directions, *settings)
-        ctrl = learned_controller(t["A"], t["B"], cfg, y_offset=t["y_offset"])
+        ctrl = learned_controller(t["A"], t["B"], cfg, y_offset=t["y_offset"],
+                                  motion_saturation=t["motion_saturation"])  # fmt: skip
         cos_tau, cos_f = known_geometry_cosines(cfg, sim.eye, held["both"], ctrl)
         cos_f_trans = known_geometry_cosines(cfg, sim.eye, held["translation"], ctrl)[1]
         w, v = velocity_cosines(ctrl, held["rotation"], held["translation"])

@@ -62,6 +62,7 @@ def test_forward_model_least_squares_is_the_normalized_hebbian_estimate():
         "--backprop.recipe", "model",
         "--bootstrap.normalization", "inverse-covariance",  # what the model's least squares equals
         "--bootstrap.locality", "null",
+        "--bootstrap.motion_saturation", "null",  # Algorithm 1's estimate as written, calibrated alike
     )  # fmt: skip
     sim = Simulator(cfg)
     boot = Bootstrapper(cfg, sim)

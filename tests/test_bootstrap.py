@@ -174,20 +174,22 @@ def run_train(args, **kw):
 # only float summation order. Change them only together with the behaviour change that moved them, and
 # say so in the commit.
 # (Moved by design: the locality mask with A = M (bootstrap.locality 7, normalization none) replaced the
-# dense P^-1 tensors, issue 14: cosine_tau 0.211 -> 0.449; the accumulated sums are unchanged.)
-SMOKE_TRAIN = {"cosine_tau": 0.4485325360382484, "cosine_f": 0.06171953814480223,
+# dense P^-1 tensors, issue 14: cosine_tau 0.211 -> 0.449; then the motion saturation (bootstrap.
+# motion_saturation 4): cosine_tau 0.449 -> 0.140, c_a, c_b and A, B rescaled by the calibration. The
+# accumulated sums (P, M, N, the Prop. 9 correlations) are unchanged throughout.)
+SMOKE_TRAIN = {"cosine_tau": 0.14032561255540363, "cosine_f": -0.04019492700922179,
                "prop9_corr_M": 0.06452562104778159, "prop9_corr_N": 0.005525063926889157}  # fmt: skip
-SMOKE_CALIBRATION = {"c_a": 721399994.408041, "c_b": 22711.030730090722}
+SMOKE_CALIBRATION = {"c_a": 3822316246.6012764, "c_b": 1691724.8287856134}
 SMOKE_TENSORS = {  # name: (sum, norm) in float64
-    "A": (-0.07684371661319175, 0.03554238636447105),
-    "B": (0.023816186555287167, 0.0999143367782905),
+    "A": (-0.40715414079431145, 0.18832026846978217),
+    "B": (1.7740465124831957, 7.442531593734284),
     "P": (5880.404121342122, 12.834613359334682),
     "y_offset": (477.1361965537071, 12.78977010922994),
     "acc.M_sum": (-4.323219921975985e-08, 1.3904350174112785e-09),
     "acc.N_sum": (-0.0034988891416668872, 0.00017082123549831452),
 }
 SMOKE_EXAMPLE = {  # controller: convergent example's settled (rotation deg, translation m), gain-matched
-    "hebbian": (5.16462516784668, 0.19987843930721283),  # (dense P^-1 at native gains: 4.9966, 0.19995)
+    "hebbian": (4.974478244781494, 0.19191907346248627),  # (unsaturated: 5.1646, 0.19988)
     "pd": (4.78582763671875, 0.21092694997787476),  # (2.9957, 0.19985)
     "photometric": (4.783447742462158, 0.1991737335920334),  # (4.7813, 0.19904)
     "none": (5.0, 0.19999998807907104),
@@ -357,3 +359,30 @@ def test_calibration_settles_sign_and_scale_without_geometry():
     assert float((cos > 0).float().mean()) >= 0.7, cos  # measured 0.80 after 512 episodes; rises with more
     # least squares shrinks a noisy estimator (regression dilution): ~0.3 here, ~1.2 at paper scale
     assert 0.2 < float(estimate.norm() / w.norm()) < 3.0
+
+
+def test_motion_saturation_is_formed_calibrated_and_kept_in_the_checkpoint(tmp_path):
+    """bootstrap.motion_saturation changes only how the tensors are calibrated and applied (the raw
+    tensors are the same sums); the checkpoint carries it, so the loaded law is the learned one."""
+    import dataclasses
+
+    cfg = load_config("configs/smoke.yaml", [*TINY, "--bootstrap.motion_saturation", "null"])
+    boot, sim = run_boot(cfg)
+    plain = boot.tensors()
+    boot.cfg = dataclasses.replace(cfg, bootstrap=dataclasses.replace(cfg.bootstrap, motion_saturation=4.0))
+    snap = boot.snapshot()
+    sat = snap.tensors
+    torch.testing.assert_close(sat["A_raw"], plain["A_raw"], rtol=0, atol=0)
+    assert sat["motion_saturation"] == 4.0 and plain["motion_saturation"] is None
+    assert sat["c_a"] != plain["c_a"] and sat["c_b"] != plain["c_b"] and sat["c_a"] > 0
+    path = tmp_path / "sat.safetensors"
+    save_learner_checkpoint(path, boot, snap, 1.0, {})
+    loaded = load_controller(path, eye=sim.eye)
+    assert loaded.motion_saturation == 4.0
+    obs = sim.reset(*sim.random_free_poses(4, torch.Generator().manual_seed(1)))
+    obs = sim.step(torch.full((4, 3), 1e-9), torch.zeros(4, 3))
+    g = sim.goal().y
+    want = boot.controller(snap)(obs.y, obs.y_dot, g)
+    for got, expected in zip(loaded(obs.y, obs.y_dot, g), want, strict=True):
+        torch.testing.assert_close(got, expected)
+    sim.close()

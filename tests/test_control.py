@@ -15,6 +15,7 @@ from hebbvision.control import (
     make_law,
     modified_contrast,
     rotation_tensor,
+    saturate_motion,
     translation_tensor,
 )
 from hebbvision.eye import get_eye
@@ -263,3 +264,49 @@ def test_full_contrast_and_condition_3_hold_at_the_default_goal(world):
         assert torch.linalg.eigvalsh(c).min() > 0  # Condition 1
         lo_hi = alpha_range(sim.eye, goal.y, goal.mu)
         assert lo_hi is not None and lo_hi[0] < sim.cfg.control.alpha < lo_hi[1]  # Condition 3 at the default
+
+
+# ---- motion saturation (issue 14) ------------------------------------------------------------------
+def test_motion_saturation_is_homogeneous_and_tames_only_the_spikes():
+    gen = torch.Generator().manual_seed(0)
+    y_dot = 0.01 * torch.randn(5, 200, generator=gen)
+    y_dot[:, 7] = 5.0  # an edge crossing: 500x the smooth flow
+    alpha = 4.0
+    out = saturate_motion(y_dot, alpha)
+    c = alpha * y_dot.abs().mean(-1, keepdim=True)
+    assert bool((out.abs() <= c).all()) and float(out[:, 7].max()) < 0.2  # the spike is cut to ~c
+    small = y_dot.abs() < 0.1 * c
+    torch.testing.assert_close(out[small], y_dot[small], rtol=4e-3, atol=0)  # the flow passes unchanged
+    torch.testing.assert_close(saturate_motion(3.0 * y_dot, alpha), 3.0 * out)  # degree-1 homogeneous
+    torch.testing.assert_close(saturate_motion(-y_dot, alpha), -out)  # odd
+    zero = torch.zeros(2, 200)
+    assert saturate_motion(zero, alpha).eq(0).all() and saturate_motion(y_dot, None) is y_dot
+
+
+def test_motion_saturation_sharpens_the_translation_estimate_in_the_forest():
+    """The known-geometry estimator <(grad y) y_dot> under pure translation at K = 4 in the forest: a
+    few ommatidia where silhouette edges cross dominate it; saturating y_dot (alpha 4) lets the whole
+    eye vote. Measured on these 100 states: mean cosine to v 0.58 -> 0.86; the rotation estimate
+    under pure rotation 0.91 -> 0.92."""
+    flags = ["--dynamics.order", "first", "--optics.filter", "none", "--optics.quantize", "false"]
+    with sim_for("forest", *flags) as sim:
+        law = make_law("flow", sim.eye, order="first")
+        goal = sim.goal()
+        gen = torch.Generator().manual_seed(5)
+        r, p = random_poses_around(
+            goal.rotation, goal.position, 100, 10 * DEG, 0.2, exact=False, generator=gen
+        )
+        w = 0.5 * torch.randn(100, 3, generator=gen)
+        v = 0.1 * torch.randn(100, 3, generator=gen)
+        zero = torch.zeros(100, 3)
+        cosines = {}
+        for name, omega, vel, idx in (("w", w, zero, 0), ("v", zero, v, 1)):
+            obs0 = sim.reset(r, p)
+            y_dot = sim.step(omega, vel).y_dot
+            truth = omega if idx == 0 else vel
+            for alpha in (None, 4.0):
+                law.motion_saturation = alpha
+                est = law.velocity_estimates(obs0.y, y_dot)[idx]
+                cosines[name, alpha] = float(torch.nn.functional.cosine_similarity(est, truth, dim=-1).mean())
+    assert cosines["v", 4.0] > cosines["v", None] + 0.15, cosines
+    assert cosines["w", 4.0] > cosines["w", None] - 0.05, cosines

@@ -123,6 +123,11 @@ class BootstrapConfig:
     K = 7 and still blurs texture at the acceptance scale through the mip prefilter."""
     centered: bool = True
     """Centre the correlations on the mean image (M = E[a y_dot (y - ybar)]): removes a rank-one error."""
+    motion_saturation: float | None = 4.0
+    """The learned law's y_dot compressed as c tanh(y_dot / c), c = this factor times the image's mean
+    |y_dot| (``hebbvision.control.saturate_motion``: edge crossings no longer decide the velocity
+    estimates; measured: pure-translation v-estimate cosine 0.46 -> 0.87 at K = 4; README, issue 14),
+    also in the calibration; None: y_dot as the eye reports it (the law of Algorithm 1 as written)."""
     calibration_samples: int = 2048
     """Learning samples kept to settle the sign and scale of the learned tensors."""
     heldout_states: int = 64
@@ -148,6 +153,12 @@ class BootstrapConfig:
             "calibration_samples", self.calibration_samples, self.calibration_samples >= 16, "at least 16"
         )
         require("heldout_states", self.heldout_states, self.heldout_states >= 1, "an integer >= 1")
+        require(
+            "motion_saturation",
+            self.motion_saturation,
+            self.motion_saturation is None or self.motion_saturation > 0,
+            "None or a factor > 0",
+        )
         require("subrays", self.subrays, self.subrays is None or self.subrays >= 1, "None or an integer >= 1")
         require("log_every", self.log_every, self.log_every >= 1, "an integer >= 1")
         require("checkpoint_every", self.checkpoint_every, self.checkpoint_every >= 1, "an integer >= 1")

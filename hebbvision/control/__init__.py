@@ -2,7 +2,7 @@
 observability (contrast)."""
 
 from .contrast import alpha_range, contrast_matrix, contrast_report, hessian_check, modified_contrast
-from .controller import Gains, TensorController
+from .controller import Gains, TensorController, saturate_motion
 from .laws import (
     ORDER,
     NoControl,
@@ -41,5 +41,6 @@ __all__ = [
     "needs_nearness",
     "register_law",
     "rotation_tensor",
+    "saturate_motion",
     "translation_tensor",
 ]

@@ -10,6 +10,8 @@ Second order (``order="second"``): ``a = tau`` (N m) and ``b = f`` (N), body fra
 laws (Props. 2-4). A law differs only in where A and B come from: known geometry (``GeometricTensor``,
 sparse), Hebbian bootstrapping or backprop (``DenseTensor``). ``nearness_weighted`` multiplies e by the
 true nearness mu in the B contraction: the exact gradient flow of Prop. 5, an oracle that reads mu.
+``motion_saturation`` (a learned law's option, ``bootstrap.motion_saturation``) compresses y_dot first
+(``saturate_motion``).
 """
 
 from __future__ import annotations
@@ -23,7 +25,25 @@ from torch import nn
 
 from .tensors import ControlTensor
 
-__all__ = ["Gains", "TensorController"]
+__all__ = ["Gains", "TensorController", "saturate_motion"]
+
+
+def saturate_motion(y_dot: torch.Tensor, alpha: float | None) -> torch.Tensor:
+    """(B, n) -> (B, n): each image's y_dot compressed as c tanh(y_dot / c), c = alpha * mean |y_dot| over
+    its ommatidia (None: unchanged).
+
+    Why: the bilinear velocity estimates sum y_dot over the eye, and y_dot is heavy-tailed: where a
+    silhouette edge crosses an ommatidium's axis it jumps by orders of magnitude over the smooth flow
+    (held-out states at K = 4: median |y_dot| 0.003 /s, 99.9 % quantile 2.3 /s), so a few ommatidia decide
+    the estimate and its direction. Saturating them (as photoreceptor and lamina stages compress large
+    signals) lets the whole eye vote. The scale c follows the image's own mean motion, so the stage is
+    homogeneous of degree 1 (psi(lambda y_dot) = lambda psi(y_dot)): velocity estimates stay proportional
+    to the velocity, and no geometry is used."""
+    if alpha is None:
+        return y_dot
+    c = alpha * y_dot.abs().mean(-1, keepdim=True)
+    c = torch.where(c > 0, c, torch.ones_like(c))  # an image without motion: y_dot is 0 and stays 0
+    return c * torch.tanh(y_dot / c)
 
 
 @dataclass(frozen=True)
@@ -65,6 +85,7 @@ class TensorController(nn.Module):
         nearness_weighted: bool = False,
         name: str = "tensor",
         y_offset: torch.Tensor | None = None,
+        motion_saturation: float | None = None,
     ):
         super().__init__()
         if order not in ("first", "second"):
@@ -72,6 +93,7 @@ class TensorController(nn.Module):
         self.A, self.B = tensor_a, tensor_b  # either may be None: that output is zero
         self.gains, self.order, self.nearness_weighted, self.name = gains, order, nearness_weighted, name
         self.n = (tensor_a or tensor_b).n
+        self.motion_saturation = motion_saturation  # saturate_motion's alpha for y_dot (None: off)
         # subtracted from y where it enters bilinearly (the u index): a learned law's mean image, the
         # photoreceptors' adaptation to mean luminance; zero for the known-geometry laws (S kills it)
         self.register_buffer(
@@ -102,6 +124,7 @@ class TensorController(nn.Module):
                 f"{y.shape[-1]}: was it built (or learned) for another eye?"
             )
         g = g.expand_as(y)
+        y_dot = saturate_motion(y_dot, self.motion_saturation)
         e = self.error_signal(y, y_dot, g)
         gains_b = self.gains.output_b()
         e_b = e if gains_b == (self.gains.k_p, self.gains.k_d) else self.error_signal(y, y_dot, g, gains_b)
@@ -118,7 +141,9 @@ class TensorController(nn.Module):
 
     def velocity_estimates(self, y: torch.Tensor, y_dot: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, n) -> the bilinear estimators (B, 3) omega_hat = <(Sy) y_dot>, v_hat = <(grad y) y_dot>
-        of this controller's tensors (for the known-geometry tensors; for learned ones, their analog)."""
+        of this controller's tensors (for the known-geometry tensors; for learned ones, their analog),
+        after the controller's motion saturation (if any)."""
+        y_dot = saturate_motion(y_dot, self.motion_saturation)
         zeros = torch.zeros(y.shape[0], 3, dtype=y.dtype, device=y.device)
         y = y - self.y_offset.to(y)
         w = self.A(y, y_dot) if self.A is not None else zeros

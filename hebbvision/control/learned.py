@@ -25,10 +25,12 @@ def learned_controller(
     y_offset: torch.Tensor | None = None,
     trainable: bool = False,
     device: str | torch.device | None = None,
+    motion_saturation: float | None = None,
 ) -> TensorController:
     """The tensor controller with learned, calibrated tensors (n, 3, n) and the config's gains
     (``trainable``: the tensors are ``nn.Parameter``s, for the backprop comparison; ``device``: where it
-    will run, default ``run.device``, which resolves ``control.precision: auto``).
+    will run, default ``run.device``, which resolves ``control.precision: auto``; ``motion_saturation``:
+    the alpha of ``saturate_motion`` the tensors were calibrated with, None: off).
 
     Calibrated tensors estimate velocities in physical units, so the body scales are ||I|| and m
     (second order) or 1 and 1 (first order), without alpha: the learned law approximates
@@ -45,4 +47,5 @@ def learned_controller(
             return sparse_from_dense(t)
         return DenseTensor(t.float(), trainable, compute_dtype=compute)
 
-    return TensorController(tensor(a_tensor), tensor(b_tensor), gains, d.order, name=name, y_offset=y_offset)
+    return TensorController(tensor(a_tensor), tensor(b_tensor), gains, d.order, name=name, y_offset=y_offset,
+                            motion_saturation=motion_saturation)  # fmt: skip

@@ -183,11 +183,12 @@ class Bootstrapper:
             mask = locality_mask(acc.P(), b.locality).to(a_raw.dtype)[:, None, :]
             a_raw, b_raw = a_raw * mask, b_raw * mask
         y_offset = acc.mean_image().float() if b.centered else None
-        return finish_tensors(a_raw, b_raw, y_offset, res)
+        return finish_tensors(a_raw, b_raw, y_offset, res, b.motion_saturation)
 
     def controller(self, snapshot: Snapshot | None = None) -> TensorController:
         t = (snapshot or self.snapshot()).tensors
-        return learned_controller(t["A"], t["B"], self.cfg, y_offset=t["y_offset"])
+        return learned_controller(t["A"], t["B"], self.cfg, y_offset=t["y_offset"],
+                                  motion_saturation=t["motion_saturation"])  # fmt: skip
 
     def scalars(self, snapshot: Snapshot) -> dict[str, float]:
         corr_m, corr_n = prop9_correlations(snapshot.extra["acc"], self.sim.eye)

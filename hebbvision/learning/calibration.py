@@ -20,6 +20,8 @@ from __future__ import annotations
 import torch
 import torch.distributed as dist
 
+from ..control import saturate_motion
+
 __all__ = ["Reservoir", "calibration_factor"]
 
 
@@ -88,13 +90,15 @@ class Reservoir:
         self._keep(state["keys"], state["y"], state["y_dot"], state["velocity"])
 
 
-def calibration_factor(tensor, reservoir: Reservoir, y_offset: torch.Tensor | None = None) -> float:
-    """The least-squares factor c with c * tensor(y - y_offset, y_dot) ~ velocity over the reservoir
-    (see module)."""
+def calibration_factor(
+    tensor, reservoir: Reservoir, y_offset: torch.Tensor | None = None, motion_saturation: float | None = None
+) -> float:
+    """The least-squares factor c with c * tensor(y - y_offset, psi(y_dot)) ~ velocity over the reservoir
+    (see module; psi: the controller's ``saturate_motion``, the identity if ``motion_saturation`` is None)."""
     if reservoir.filled() == 0:
         raise RuntimeError("no learning samples to calibrate on: run some episodes first")
     dtype = tensor.dense().dtype
     y = reservoir.y.to(dtype) - (0 if y_offset is None else y_offset.to(dtype))
-    estimate = tensor(y, reservoir.y_dot.to(dtype))
+    estimate = tensor(y, saturate_motion(reservoir.y_dot.to(dtype), motion_saturation))
     v = reservoir.velocity.to(estimate.dtype)
     return float((estimate * v).sum() / (estimate * estimate).sum().clamp(min=1e-300))

@@ -30,7 +30,13 @@ def locality_mask(p: torch.Tensor, neighbours: int) -> torch.Tensor:
     return mask | mask.T
 
 
-def finish_tensors(a_raw: torch.Tensor, b_raw: torch.Tensor, y_offset, reservoirs: dict) -> dict:
+def finish_tensors(
+    a_raw: torch.Tensor,
+    b_raw: torch.Tensor,
+    y_offset,
+    reservoirs: dict,
+    motion_saturation: float | None = None,
+) -> dict:
     """Learned (n, 3, n) estimates [u = y_dot's index, k, s = y's index] -> the controller's tensors:
     the index swap into eq. 10's order, then the sign-and-scale calibration on the reservoirs.
 
@@ -42,12 +48,14 @@ def finish_tensors(a_raw: torch.Tensor, b_raw: torch.Tensor, y_offset, reservoir
     Measured at paper scale: learned v-estimate cosine 0.13 -> 0.22, omega 0.88 -> 0.91, servo
     translation 10 -> 6.5 cm median in 6 s, and both calibration factors become positive.
 
-    Returns raw A, B (swapped), calibration factors, calibrated A, B and y_offset.
+    ``motion_saturation``: the controller's ``saturate_motion`` alpha (None: off), calibrated with.
+    Returns raw A, B (swapped), calibration factors, calibrated A, B, y_offset and motion_saturation.
     """
     a_raw, b_raw = a_raw.permute(2, 1, 0).contiguous(), b_raw.permute(2, 1, 0).contiguous()
     torque, force = reservoirs["torque"], reservoirs["force"]
-    c_a = calibration_factor(DenseTensor(a_raw), torque, y_offset) if torque.filled() else 1.0
-    c_b = calibration_factor(DenseTensor(b_raw), force, y_offset) if force.filled() else 1.0
+    sat = motion_saturation
+    c_a = calibration_factor(DenseTensor(a_raw), torque, y_offset, sat) if torque.filled() else 1.0
+    c_b = calibration_factor(DenseTensor(b_raw), force, y_offset, sat) if force.filled() else 1.0
     return {
         "A_raw": a_raw,
         "B_raw": b_raw,
@@ -56,6 +64,7 @@ def finish_tensors(a_raw: torch.Tensor, b_raw: torch.Tensor, y_offset, reservoir
         "A": c_a * a_raw,
         "B": c_b * b_raw,
         "y_offset": y_offset,
+        "motion_saturation": motion_saturation,
     }
 
 

@@ -31,13 +31,14 @@ ALLOWED_WITH_FLAG = (
     "bootstrap.locality",
     "bootstrap.remark3",
     "bootstrap.centered",
+    "bootstrap.motion_saturation",
 )
 """Keys that change how far the run goes (the episode counts; a backprop run's learning-rate schedule
 follows them), what is measured along the way (held-out states, validation episodes), the contraction's
 precision, or how the tensors are formed from the accumulated sums (normalization, ridge, locality mask,
-Remark 3, centring: a complete run resumed with another of them re-forms its tensors from the very same
-sums, without flying an episode), not the statistics gathered so far: they may change when named in
-``--allow_changes``."""
+Remark 3, centring, the motion saturation they are calibrated with: a complete run resumed with another
+of them re-forms its tensors from the very same sums, without flying an episode), not the statistics
+gathered so far: they may change when named in ``--allow_changes``."""
 
 
 def _flat(cfg: Config) -> dict[str, object]:

@@ -88,6 +88,7 @@ def save_learner_checkpoint(
         "eye_faults": [list(f) for f in eye.faults],
         "config": config_yaml(cfg),
         "calibration": {"c_a": t["c_a"], "c_b": t["c_b"]},
+        "motion_saturation": t.get("motion_saturation"),  # part of the law: load_controller applies it
         "gains": {"k_p": cfg.control.k_p, "k_d": cfg.control.k_d},
         "next_batch": learner.next_batch,
         "episodes": learner.episodes_done,
