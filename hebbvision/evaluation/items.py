@@ -6,14 +6,14 @@ and ``hebbvision-eval --resume`` flies only the items that are missing. Each ite
 (numpy arrays only, read with ``allow_pickle=False``: loading never executes code from the file),
 written atomically, so a kill mid-write leaves no half item, and it records which controller flew it
 (label and checkpoint sha256). DIR/items/key.json records the resolved config the items are results of,
-the controller list aside: a resume with another config is refused with the differences named (the items
-would no longer be the same runs), while a resume with controllers added flies only the new ones (the
-runs, their initial conditions and every law's gain matching do not depend on the other controllers).
+the learning sections and the controller list aside: a resume with another config is refused with the
+differences named (the items would no longer be the same runs), while a resume with controllers added
+flies only the new ones (the runs, their initial conditions and every law's gain matching do not depend
+on the other controllers).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import zipfile
 from pathlib import Path
@@ -23,11 +23,11 @@ import torch
 
 from ..animation import FlightRecord
 from ..atomic import atomic_path
-from ..config import config_yaml
+from ..config import config_to_dict
 from ..rundir import write_json
 from .controllers import EvalSetupError
 
-__all__ = ["ITEMS", "ItemStore", "ResumeError", "controller_identity", "evaluation_key"]
+__all__ = ["ITEMS", "KEY_SKIPS", "ItemStore", "ResumeError", "controller_identity", "evaluation_key"]
 
 ITEMS = "items"
 """The directory of the finished work items inside an evaluation's directory."""
@@ -41,11 +41,17 @@ class ResumeError(EvalSetupError):
     """An evaluation that cannot be resumed (nothing to resume, or other config / controllers)."""
 
 
+KEY_SKIPS = ("bootstrap", "backprop", "env")
+"""Config sections that do not shape an evaluation's runs (learning, the Gymnasium env): not in its key,
+so that a learning default changed in another version does not strand an evaluation's items."""
+
+
 def evaluation_key(cfg) -> dict:
-    """What an evaluation's items are results of: the resolved config, less the controller list."""
-    return {
-        "config": config_yaml(dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, controllers=["-"])))
-    }
+    """What an evaluation's items are results of: the resolved config less ``KEY_SKIPS`` and the
+    controller list (learned laws are identified by their checkpoints, ``controller_identity``)."""
+    sections = {k: v for k, v in config_to_dict(cfg).items() if k not in KEY_SKIPS}
+    sections["eval"] = {k: v for k, v in sections["eval"].items() if k != "controllers"}
+    return {"config": json.dumps(sections, indent=1, sort_keys=True)}
 
 
 def controller_identity(controller) -> str:
