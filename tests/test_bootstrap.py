@@ -253,7 +253,7 @@ def test_ctrl_c_keeps_a_usable_checkpoint(tmp_path):
         "--bootstrap.episodes",
         "100000",
         "--bootstrap.checkpoint_every",
-        "100000",
+        "1",
     ]
     proc = subprocess.Popen(
         [sys.executable, "train.py", *args],
@@ -265,9 +265,8 @@ def test_ctrl_c_keeps_a_usable_checkpoint(tmp_path):
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.monotonic() + 300
-    while not list((out / "tb").glob("events.out.tfevents.*")) and time.monotonic() < deadline:
-        time.sleep(0.5)  # set-up done: the TensorBoard writer opens just before the first batch
-    time.sleep(3)
+    while not (out / "checkpoint.safetensors").exists() and time.monotonic() < deadline:
+        time.sleep(0.5)  # the first batch is learned (a checkpoint after every batch): interrupt the next
     proc.send_signal(signal.SIGINT)
     seen = []
     while not seen or "interrupted after" not in seen[-1]:
