@@ -29,7 +29,7 @@ from hebbvision.control import law_from_config, learned_controller
 from hebbvision.evaluation.certificate import block_cosines, certify, gain_matrix, probe
 from hebbvision.learning import HebbianAccumulator, HeldOut, known_geometry_cosines, velocity_cosines
 from hebbvision.learning.calibration import Reservoir
-from hebbvision.learning.forming import cross_with_directions, finish_tensors, locality_mask
+from hebbvision.learning.forming import form_tensors
 from hebbvision.simulator import Simulator
 
 SATURATION = 4.0
@@ -63,16 +63,10 @@ def sums(tensors: dict, n: int, calibration_samples: int) -> tuple[HebbianAccumu
 
 
 def formed(acc, reservoirs, directions, normalization, ridge, locality, remark3, saturation) -> dict:
-    """The same steps as ``Bootstrapper.tensors`` with these settings."""
-    a_raw, b_raw = acc.tensors(normalization, ridge, True)
-    if remark3:
-        q = acc.normalizer(normalization, ridge)
-        b_raw = cross_with_directions(acc.M(True), directions)
-        b_raw = b_raw if q is None else b_raw @ q
-    if locality is not None:
-        mask = locality_mask(acc.P(), locality).to(a_raw.dtype)[:, None, :]
-        a_raw, b_raw = a_raw * mask, b_raw * mask
-    return finish_tensors(a_raw, b_raw, acc.mean_image().float(), reservoirs, saturation)
+    """``Bootstrapper.tensors`` (``form_tensors``) with these settings (centred, as the main job)."""
+    return form_tensors(acc, reservoirs, directions, normalization=normalization, ridge=ridge,
+                        locality=locality, remark3=remark3, centered=True,
+                        motion_saturation=saturation)  # fmt: skip
 
 
 def main() -> None:

@@ -7,7 +7,7 @@ from ..simulator import Simulator
 from .backprop import ForwardModelRegression, GradientLearner, PolicyRegression
 from .bootstrap import Bootstrapper, Episodes, Plan, batch_generator
 from .calibration import Reservoir, calibration_factor
-from .forming import cross_with_directions, finish_tensors, locality_mask, prop9_correlations
+from .forming import cross_with_directions, finish_tensors, form_tensors, locality_mask, prop9_correlations
 from .hebbian import HebbianAccumulator
 from .heldout import MOTIONS, HeldOut, known_geometry_cosines, mean_cosine, velocity_cosines
 from .learner import Learner, Snapshot
@@ -31,6 +31,7 @@ __all__ = [
     "calibration_factor",
     "cross_with_directions",
     "finish_tensors",
+    "form_tensors",
     "known_geometry_cosines",
     "locality_mask",
     "make_learner",

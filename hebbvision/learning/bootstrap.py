@@ -19,7 +19,7 @@ from ..dynamics import BodyParams, BodyState, RigidBody
 from ..episodes import Start, constant, fly
 from ..simulator import Simulator
 from .calibration import Reservoir
-from .forming import cross_with_directions, finish_tensors, locality_mask, prop9_correlations
+from .forming import form_tensors, prop9_correlations
 from .hebbian import HebbianAccumulator
 from .learner import Snapshot
 from .worlds import EpisodeWorlds
@@ -174,16 +174,9 @@ class Bootstrapper:
         acc = acc or self.acc
         res = reservoirs or self.reservoirs
         b = self.cfg.bootstrap
-        a_raw, b_raw = acc.tensors(b.normalization, b.ridge, b.centered)
-        if b.remark3:
-            q = acc.normalizer(b.normalization, b.ridge)
-            b_raw = cross_with_directions(acc.M(b.centered), self.sim.eye.directions)
-            b_raw = b_raw if q is None else b_raw @ q
-        if b.locality is not None:  # [u, k, s]: keep the s most correlated with u (the mask is symmetric)
-            mask = locality_mask(acc.P(), b.locality).to(a_raw.dtype)[:, None, :]
-            a_raw, b_raw = a_raw * mask, b_raw * mask
-        y_offset = acc.mean_image().float() if b.centered else None
-        return finish_tensors(a_raw, b_raw, y_offset, res, b.motion_saturation)
+        return form_tensors(acc, res, self.sim.eye.directions, normalization=b.normalization, ridge=b.ridge,
+                            locality=b.locality, remark3=b.remark3, centered=b.centered,
+                            motion_saturation=b.motion_saturation)  # fmt: skip
 
     def controller(self, snapshot: Snapshot | None = None) -> TensorController:
         t = (snapshot or self.snapshot()).tensors

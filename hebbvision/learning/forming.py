@@ -10,7 +10,35 @@ from ..control import DenseTensor
 from .calibration import calibration_factor
 from .hebbian import HebbianAccumulator
 
-__all__ = ["cross_with_directions", "finish_tensors", "locality_mask", "prop9_correlations"]
+__all__ = ["cross_with_directions", "finish_tensors", "form_tensors", "locality_mask", "prop9_correlations"]
+
+
+def form_tensors(
+    acc: HebbianAccumulator,
+    reservoirs: dict,
+    directions: torch.Tensor,
+    *,
+    normalization: str,
+    ridge: float,
+    locality: int | None,
+    remark3: bool,
+    centered: bool,
+    motion_saturation: float | None,
+) -> dict:
+    """Hebbian sums (reduced) and calibration reservoirs (merged) -> the controller's tensors, with the
+    ``bootstrap`` forming settings given (``Bootstrapper.tensors`` passes its config's; issue 14's arms
+    others, from the same sums): step 5's normalization, Remark 3's N = s x M if asked (the only use of
+    the eye's ``directions``), the locality mask, then ``finish_tensors``."""
+    a_raw, b_raw = acc.tensors(normalization, ridge, centered)
+    if remark3:
+        q = acc.normalizer(normalization, ridge)
+        b_raw = cross_with_directions(acc.M(centered), directions)
+        b_raw = b_raw if q is None else b_raw @ q
+    if locality is not None:  # [u, k, s]: keep the s most correlated with u (the mask is symmetric)
+        mask = locality_mask(acc.P(), locality).to(a_raw.dtype)[:, None, :]
+        a_raw, b_raw = a_raw * mask, b_raw * mask
+    y_offset = acc.mean_image().float() if centered else None
+    return finish_tensors(a_raw, b_raw, y_offset, reservoirs, motion_saturation)
 
 
 def locality_mask(p: torch.Tensor, neighbours: int) -> torch.Tensor:
