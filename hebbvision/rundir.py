@@ -7,7 +7,8 @@
 - ``write_json`` / ``atomic_write_text``: summaries, tables and configs written atomically (the same
   ``hebbvision.atomic`` writes that checkpoints use);
 - ``open_writer``: the TensorBoard writer of a run, with the resolved config as text (and the goal image);
-- ``deferred_interrupts``: Ctrl-C held back while a file that matters is written;
+- ``deferred_interrupts`` (from ``hebbvision.interrupts``): Ctrl-C held back while a file that matters is
+  written;
 - ``peak_rss_mb``: peak memory of the process;
 - ``distributed``, ``sum_over_ranks``, ``gather_objects``: torch.distributed (torchrun) helpers.
 """
@@ -22,10 +23,8 @@ import os
 import re
 import resource
 import shutil
-import signal
 import socket
 import sys
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -35,6 +34,7 @@ import torch.distributed as dist
 from . import __version__
 from .atomic import TEMP_SUFFIX, atomic_path, atomic_write_text
 from .config import Config, config_yaml, save_config
+from .interrupts import deferred_interrupts
 from .tb import eye_image
 
 __all__ = [
@@ -325,52 +325,6 @@ def open_writer(directory: str | os.PathLike, cfg: Config, eye=None, goal_y: tor
     if eye is not None and goal_y is not None:
         writer.add_image("eye/goal_view", eye_image(eye, goal_y, title="goal image"), 0, dataformats="HWC")
     return writer
-
-
-class _Guard:
-    """The SIGINT handler of ``deferred_interrupts``: holds each Ctrl-C back (noting the first), or, before
-    ``holding``, raises the first one as KeyboardInterrupt and holds every later one."""
-
-    def __init__(self, notice: str | None, holding: bool):
-        self.notice, self.holding, self.received = notice, holding, 0
-
-    def hold(self) -> None:
-        """Hold every Ctrl-C from now on (the block stopped, by whatever KeyboardInterrupt, and writes)."""
-        self.holding = True
-
-    def __call__(self, signum, frame) -> None:
-        if not self.holding:
-            self.holding = True  # from now on the block writes what must not be lost
-            raise KeyboardInterrupt
-        if self.notice and not self.received:
-            print(f"\n{self.notice}", file=sys.stderr, flush=True)
-        self.received += 1
-
-
-@contextlib.contextmanager
-def deferred_interrupts(notice: str | None = None, first_stops: bool = False) -> Iterator[_Guard]:
-    """Hold Ctrl-C (SIGINT) back until the block is done, then raise it: a checkpoint or summary being
-    written is finished, not left behind as a temporary file. ``first_stops``: the first Ctrl-C raises
-    KeyboardInterrupt at once (it stops the block's work, which then writes its results) and only later
-    ones are held; the switch happens inside the signal handler, so no Ctrl-C falls between the two.
-    ``notice`` is printed (stderr) at the first Ctrl-C held back. Yields the guard: ``guard.hold()`` after
-    a KeyboardInterrupt raised otherwise. Nested in a block that already holds, a no-op; a no-op outside
-    the main thread, and where SIGINT is ignored (``nohup``, ``&``)."""
-    main = threading.current_thread() is threading.main_thread()
-    current = signal.getsignal(signal.SIGINT) if main else None
-    if not main or current is signal.SIG_IGN or (isinstance(current, _Guard) and current.holding):
-        yield _Guard(None, holding=True)  # not installed: the enclosing holder (or nothing) decides
-        return
-    guard = _Guard(notice, holding=not first_stops)
-    signal.signal(signal.SIGINT, guard)
-    try:
-        yield guard
-    finally:
-        signal.signal(signal.SIGINT, current)
-    if guard.received:
-        if isinstance(current, _Guard):
-            current.holding = True  # the enclosing block, stopped by this Ctrl-C, now writes its results
-        raise KeyboardInterrupt
 
 
 def peak_rss_mb() -> float:

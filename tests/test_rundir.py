@@ -256,6 +256,30 @@ def test_ctrl_c_before_the_run_starts_exits_130_and_leaves_nothing(tmp_path, whe
     assert not out.exists()
 
 
+def test_a_ctrl_c_swallowed_during_the_imports_still_stops_the_program(monkeypatch, capsys):
+    """trimesh imports scipy and networkx under ``except BaseException``: a Ctrl-C landing there was
+    swallowed, and the run went on to the end with exit 0 (CI, stop 21). The imports hold it back now."""
+    import types
+
+    import hebbvision.programs.cli as cli
+
+    ran = []
+
+    def import_like_trimesh(name):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.5)  # the signal is handled here, inside the try
+        except BaseException:  # what trimesh does with its optional imports
+            pass
+        return types.SimpleNamespace(main=lambda argv: ran.append(argv) or 0)
+
+    before = signal.getsignal(signal.SIGINT)
+    monkeypatch.setattr(cli, "importlib", types.SimpleNamespace(import_module=import_like_trimesh))
+    assert cli.run_program("hebbvision-train", "train", []) == 130
+    assert ran == [] and "hebbvision-train: interrupted" in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGINT) is before
+
+
 def test_a_second_ctrl_c_waits_for_the_checkpoint_and_summary(tmp_path, monkeypatch, request):
     """Deterministically: Ctrl-C in the second batch, and again while the final checkpoint is written."""
     import hebbvision.programs.train as program_module

@@ -14,6 +14,8 @@ import importlib
 import os
 import sys
 
+from ..interrupts import deferred_interrupts
+
 __all__ = [
     "compare_main", "contrast_main", "eval_main", "fault_table_main", "fly_main", "table_main",
     "train_main", "view_main",
@@ -44,8 +46,13 @@ def run_program(prog: str, module: str, argv: list[str] | None) -> int:
     argv = [a for a in argv if a != "--debug"]
     handled: tuple[type[Exception], ...] = ()
     try:
-        handled = user_errors()
-        return importlib.import_module(f"{__package__}.{module}").main(argv)
+        # a Ctrl-C during the imports is raised once they are done: trimesh imports its optional
+        # dependencies (scipy, networkx, ...) under `except BaseException`, which swallowed the
+        # KeyboardInterrupt, and the run went on as if never interrupted (or failed on a half-imported module)
+        with deferred_interrupts():
+            handled = user_errors()
+            program = importlib.import_module(f"{__package__}.{module}")
+        return program.main(argv)
     except KeyboardInterrupt:
         if debug:
             raise
