@@ -273,11 +273,15 @@ def test_a_ctrl_c_swallowed_during_the_imports_still_stops_the_program(monkeypat
             pass
         return types.SimpleNamespace(main=lambda argv: ran.append(argv) or 0)
 
-    before = signal.getsignal(signal.SIGINT)
     monkeypatch.setattr(cli, "importlib", types.SimpleNamespace(import_module=import_like_trimesh))
-    assert cli.run_program("hebbvision-train", "train", []) == 130
+    # Python's own handler, as in a terminal (pytest-xdist's workers run with SIGINT ignored)
+    outer = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        assert cli.run_program("hebbvision-train", "train", []) == 130
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back after the imports
+    finally:
+        signal.signal(signal.SIGINT, outer)
     assert ran == [] and "hebbvision-train: interrupted" in capsys.readouterr().err
-    assert signal.getsignal(signal.SIGINT) is before
 
 
 def test_a_second_ctrl_c_waits_for_the_checkpoint_and_summary(tmp_path, monkeypatch, request):
