@@ -101,6 +101,13 @@ class Simulator:
         self._filter = None
         self._adaptation = None
         self._steps = 0  # since the last reset: the lighting ramp's clock
+        # bodies stopped (``stop``) are held at rest until reset; once rendered at their rest pose their
+        # view is reused instead of cast again (an evaluation's bodies that left the box cost nothing)
+        self._held: torch.Tensor | None = None  # (B,) bool
+        self._seen_held: torch.Tensor | None = None  # (B,) bool: held, and their last view is at rest
+        self._view: tuple[torch.Tensor, torch.Tensor, bool] | None = None  # last y, mu (B, n), nearness
+        self.views_cast = 0
+        """Body views cast so far by resets and steps (a held body's reused view is not counted)."""
 
     def set_world(self, world: World) -> None:
         """Fly in ``world`` from now on (the renderer is rebuilt; call reset next). A no-op when it is the
@@ -234,11 +241,12 @@ class Simulator:
         """(B, 3, 3), (B, 3) world poses: bodies there, at rest unless body-frame velocities ``omega``,
         ``v`` (B, 3) are given; the photoreceptor filter starts at its steady state for the first view."""
         self.state = self._start_state(rotation, position, omega, v)
-        view = self.renderer.render(self.state.rotation, self.state.p, nearness)
+        self._held = self._seen_held = None
+        y, mu = self._render(nearness)
         self._steps = 0
         self._filter, self._adaptation = self._new_filter(), self._new_adaptation()  # start at steady state
-        self._y = self._report(view.y)
-        return Observation(self._y, torch.zeros_like(self._y), view.mu, self.state)
+        self._y = self._report(y)
+        return Observation(self._y, torch.zeros_like(self._y), mu, self.state)
 
     def reset_bodies(
         self,
@@ -269,6 +277,10 @@ class Simulator:
             **{k: getattr(self.state, k).index_copy(0, rows, getattr(new, k)) for k in fields}
         )
         view = self.renderer.render(new.rotation, new.p, nearness)
+        self.views_cast += len(rows)
+        if self._held is not None:  # released; their next step renders them
+            self._held = self._held.index_fill(0, rows, False)
+            self._seen_held = self._seen_held.index_fill(0, rows, False)
         received = self._received(view.y, None)
         self._filter.reset_rows(rows, received)
         y = self._sense(received)  # a unit-gain filter's steady-state output is its input
@@ -281,24 +293,56 @@ class Simulator:
         if self.state is None:
             raise RuntimeError("call reset(rotation, position) before step()")
         a, b = a.to(self.device, self.dtype), b.to(self.device, self.dtype)
+        before = self.state
         if self.cfg.dynamics.order == "second":
             self.state = self.body.step(self.state, a, b)
         else:
             self.state = self.body.step_velocity(self.state, a, b)
-        view = self.renderer.render(self.state.rotation, self.state.p, nearness)
+        if self._held is not None:  # held bodies stay exactly where they were stopped, whatever the command
+            held = self._held[:, None]
+            self.state = BodyState(*(torch.where(held, getattr(before, k), getattr(self.state, k))
+                                     for k in ("q", "p", "omega", "v")))  # fmt: skip
+        rendered, mu = self._render(nearness)
         self._steps += 1
-        y = self._report(view.y)
+        y = self._report(rendered)
         y_dot = (y - self._y) / self.dt
         self._y = y
-        return Observation(y, y_dot, view.mu, self.state)
+        return Observation(y, y_dot, mu, self.state)
 
     def stop(self, bodies: torch.Tensor, before: BodyState | None = None) -> None:
         """Bring ``bodies`` (B,) bool to rest: where they are, or at their pose in the state ``before``
-        the last step (a runaway step may have flung them 1e20 m away). The others are untouched."""
+        the last step (a runaway step may have flung them 1e20 m away), and hold them there until they are
+        reset (``reset``, ``reset_bodies``): later commands do not move them, and after one more render at
+        the rest pose their view is reused, not cast again. The others are untouched."""
         s, keep = self.state, ~bodies[:, None]
         pose = (s.q, s.p) if before is None else (before.q, before.p)
         q, p = torch.where(keep, s.q, pose[0]), torch.where(keep, s.p, pose[1])
         self.state = s.replace(q=q, p=p, omega=torch.where(keep, s.omega, 0.0), v=torch.where(keep, s.v, 0.0))
+        bodies = bodies.to(self.device)
+        self._held = bodies if self._held is None else self._held | bodies
+        if self._seen_held is None:
+            self._seen_held = torch.zeros_like(bodies)
+
+    def _render(self, nearness: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """-> y, mu (B, n): the view of every body at its current pose. Held bodies already rendered at
+        their rest pose keep their last view; the others are cast (all of them when none is held)."""
+        skip, last = self._seen_held, self._view
+        # one host round trip per step once some body was stopped: the casters are host code anyway
+        if skip is None or last is None or last[2] != nearness or not bool(skip.any()):
+            view = self.renderer.render(self.state.rotation, self.state.p, nearness)
+            y, mu = view.y, view.mu
+            self.views_cast += len(y)
+        else:
+            rows = (~skip).nonzero().squeeze(-1)
+            y, mu, _ = last
+            if len(rows):
+                view = self.renderer.render(self.state.rotation[rows], self.state.p[rows], nearness)
+                y, mu = y.index_copy(0, rows, view.y), mu.index_copy(0, rows, view.mu)
+                self.views_cast += len(rows)
+        self._view = (y, mu, nearness)
+        if self._held is not None:
+            self._seen_held = self._held.clone()  # rendered now at the pose they are held at
+        return y, mu
 
     def close(self) -> None:
         self.renderer.close()

@@ -277,6 +277,44 @@ def test_nan_and_runaway_bodies_fail_alone(sim):
     torch.testing.assert_close(traj.rot_err_deg[:, 2], alone.rot_err_deg[:, 0], atol=1e-4, rtol=0)
 
 
+def test_a_run_that_leaves_the_flight_box_is_stopped_and_no_longer_cast(sim, monkeypatch):
+    """Body 0 is pushed out of the flight box: marked left_box and held where it left (a failure); its
+    view is not cast again (the evaluation's saving), and every run is exactly what it is when every body
+    is cast at every step."""
+    pd = law_from_config(sim.cfg, sim.eye, "pd")
+
+    class Pushed(torch.nn.Module):
+        def forward(self, y, y_dot, g, mu=None):
+            tau, f = pd(y, y_dot, g)
+            f = f.clone()
+            f[0] = torch.tensor([2e-4, 0.0, 0.0])  # 0.2 m/s^2 on 1 mg: out within the run, not a runaway
+            return tau, f
+
+    goal = sim.goal()
+    r, p = initial_poses(sim, goal, Level("rotation", 10.0, 0.0), 3, run_seed=4)
+    box = torch.as_tensor(sim.world.flight_box)
+    runs, cast = [], []
+    for every_body in (False, True):
+        if every_body:
+
+            def cast_every_body(nearness):
+                view = sim.renderer.render(sim.state.rotation, sim.state.p, nearness)
+                return view.y, view.mu
+
+            monkeypatch.setattr(sim, "_render", cast_every_body)
+        before = sim.views_cast
+        runs.append(closed_loop(sim, Pushed(), r, p, 3.0, goal=goal, flight_box=box))
+        cast.append(sim.views_cast - before)
+    traj, reference = runs
+    steps = len(traj.t) - 1
+    assert traj.left_box.tolist() == [True, False, False] and traj.diverged.tolist() == [False] * 3
+    assert not bool(success(traj, Criteria.from_config(sim.cfg.eval))[0])
+    assert (traj.trans_err_m[-20:, 0] == traj.trans_err_m[-1, 0]).all()  # held where it left
+    assert 2 * (steps + 1) < cast[0] < 0.8 * 3 * (steps + 1) and cast[1] == 0  # the patch does not count
+    for name in ("rot_err_deg", "trans_err_m", "omega", "v"):
+        assert torch.equal(getattr(traj, name), getattr(reference, name)), name
+
+
 # ---- controllers and config --------------------------------------------------------------------------
 def test_bad_controller_name_and_bad_levels_are_clear_errors():
     cfg = smoke("--eval.controllers", "[pd, warp-drive]")
@@ -387,6 +425,9 @@ def test_cli_writes_summary_figures_and_tensorboard(cli_run, checkpoints):
     assert [line.split(" | ")[1] for line in table[2:]] == ["hebbian", "pd", "photometric", "none"]
     none = summary["controllers"]["none"]
     assert none["overall_success_rate"] == 0.0  # every level lies outside the success region
+    for label in ("hebbian", "pd", "photometric"):  # each step casts at most every body once (+ the reset)
+        assert 0 < summary["controllers"][label]["views_cast_per_agent_step"] <= 1.05
+    assert none["views_cast_per_agent_step"] < 0.05  # only the resets: coasting from rest needs no view
 
 
 def test_work_items_round_trip_through_their_files(tmp_path):

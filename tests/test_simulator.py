@@ -93,3 +93,53 @@ def test_a_mesh_that_does_not_load_is_a_clear_error(tmp_path):
     cfg = load_config("configs/smoke.yaml", [*SMALL, "--world.name", "mesh", "--world.path", str(bad)])
     with pytest.raises(WorldLoadError, match=r"broken\.obj"):
         Simulator(cfg)
+
+
+class CastEveryBody(Simulator):
+    """The reference: every body cast at every step, held or not."""
+
+    def _render(self, nearness):
+        view = self.renderer.render(self.state.rotation, self.state.p, nearness)
+        return view.y, view.mu
+
+
+def test_held_bodies_stay_put_and_are_not_cast_again(sim):
+    """Stopped bodies are held until reset whatever they are commanded; after one render at the rest
+    pose their view is reused: every observation equals the simulator that casts every body every step,
+    and the renderer sees only the moving bodies."""
+    cast = []
+    render = sim.renderer.render
+    sim.renderer.render = lambda r, p, nearness=True: cast.append(len(r)) or render(r, p, nearness)
+    gen = torch.Generator().manual_seed(4)
+    r, p = sim.random_free_poses(4, gen)
+    torques = 3e-13 * torch.randn(8, 4, 3, generator=gen)
+    forces = 2e-6 * torch.randn(8, 4, 3, generator=gen)
+    with CastEveryBody(sim.cfg) as ref:
+        try:
+            for s in (sim, ref):
+                s.reset(r, p)
+            for t in range(8):
+                before = [s.state for s in (sim, ref)]
+                obs, want = (s.step(torques[t], forces[t]) for s in (sim, ref))
+                if t == 1:
+                    for s in (sim, ref):
+                        s.stop(torch.tensor([False, True, False, True]))
+                if t == 2:  # as a runaway step: back to the pose before the step
+                    for s, b in zip((sim, ref), before):
+                        s.stop(torch.tensor([True, False, False, False]), b)
+                if t == 5:
+                    for s in (sim, ref):
+                        s.reset_bodies(torch.tensor([False, True, False, False]), r[1:2], p[1:2])
+                for name in ("y", "y_dot", "mu"):
+                    assert torch.equal(getattr(obs, name), getattr(want, name)), (t, name)
+                for name in ("q", "p", "omega", "v"):
+                    assert torch.equal(getattr(obs.state, name), getattr(want.state, name)), (t, name)
+                if t == 4:
+                    held = sim.state.p[[0, 1, 3]]
+            assert torch.equal(sim.state.p[[0, 3]], held[[0, 2]])  # commanded every step, never moved
+            assert not torch.equal(sim.state.p[2], p[2])
+        finally:
+            sim.renderer.render = render
+    # reset; steps 0-1 all; 2: 1, 3 at rest (all 4); 3: 0 at rest (0, 2); 4-5: 2 only; reset_bodies 1;
+    # 6-7: 1 (released) and 2
+    assert cast == [4, 4, 4, 4, 2, 1, 1, 1, 2, 2], cast

@@ -57,7 +57,7 @@ def run_item(sim, goal, ctrl, r, p, ev, keep_example: bool, on_step, frames=None
 
     ``frames`` = (stride, count) (``animation.frame_schedule``): with ``keep_example``, also keep the
     example's poses and images at those frames for its animation (``["example"]["flight"]``)."""
-    start = time.perf_counter()
+    start, cast = time.perf_counter(), sim.views_cast
     box = sim.world.flight_box if ev.stop_outside else None
     recorder = FlightRecorder(*frames) if frames is not None and keep_example else None
     traj = closed_loop(sim, ctrl, r, p, ev.duration, record=keep_example, goal=goal, on_step=on_step,
@@ -73,6 +73,7 @@ def run_item(sim, goal, ctrl, r, p, ev, keep_example: bool, on_step, frames=None
         "left_box": traj.left_box.cpu() if traj.left_box is not None else torch.zeros_like(traj.diverged),
         "seconds": time.perf_counter() - start,
         "agent_steps": traj.batch_size * (len(traj.t) - 1),
+        "views_cast": sim.views_cast - cast,  # fewer than the agent-steps: stopped runs are not cast again
     }
     if keep_example:
         out["example"] = {
@@ -125,7 +126,17 @@ def controller_summary(items: list[dict], levels: list[Level], index: torch.Tens
         "agent_steps_per_second": round(
             sum(it["agent_steps"] for it in items) / max(sum(it["seconds"] for it in items), 1e-9), 1
         ),
+        **_views_cast(items),
     }
+
+
+def _views_cast(items: list[dict]) -> dict:
+    """Views cast per agent-step (resets included), when every item counted them (items of an older
+    version did not)."""
+    if not all("views_cast" in it for it in items):
+        return {}
+    return {"views_cast_per_agent_step": round(sum(int(it["views_cast"]) for it in items)
+                                               / max(sum(int(it["agent_steps"]) for it in items), 1), 4)}
 
 
 def _finite(x: torch.Tensor) -> float | None:
