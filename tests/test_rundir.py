@@ -231,6 +231,13 @@ def interruptible():
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+def catches_sigint(pid: int) -> bool:
+    """Whether the process has a SIGINT handler installed yet (Linux: the SigCgt mask in /proc)."""
+    status = Path(f"/proc/{pid}/status").read_text()
+    caught = int(next(line for line in status.splitlines() if line.startswith("SigCgt:")).split()[1], 16)
+    return bool(caught >> (signal.SIGINT - 1) & 1)
+
+
 def ctrl_c(proc) -> None:
     """What a terminal's Ctrl-C does: SIGINT to the whole process group (workers included)."""
     os.killpg(proc.pid, signal.SIGINT)
@@ -244,6 +251,9 @@ def test_ctrl_c_before_the_run_starts_exits_130_and_leaves_nothing(tmp_path, whe
     proc = program("train.py", args, preexec_fn=interruptible, start_new_session=True)
     deadline = time.monotonic() + 300
     if when == "imports":
+        while not catches_sigint(proc.pid):  # the interpreter is up (under load this can take a while)
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.01)
         time.sleep(1.0)  # the programs' imports take seconds
     else:
         while not (out / LOCK_FILE).exists():  # claimed: the world, renderer and learner are next
