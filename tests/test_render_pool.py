@@ -3,11 +3,12 @@ chunk counter, put, and failures that close the pool instead of hanging it."""
 
 import multiprocessing
 import os
+import time
 
 import numpy as np
 import pytest
 
-from hebbvision.render.pool import WorkerPool, next_chunk
+from hebbvision.render.pool import WorkerPool, WorkersNotReady, next_chunk
 
 
 def _setup(a: np.ndarray, b: np.ndarray, scale: float = 1.0) -> dict:
@@ -26,6 +27,18 @@ def _take_chunks(state, buf, counter, n_chunks: int):
 
 def _fail(state, buf, counter):
     raise ValueError("boom")
+
+
+def _hang_first(a: np.ndarray, b: np.ndarray, marker: str = "") -> dict:
+    """The first worker to start never becomes ready (marker created atomically); the others do."""
+    if not marker:
+        time.sleep(3600)
+    try:
+        os.close(os.open(marker, os.O_CREAT | os.O_EXCL))
+    except FileExistsError:
+        return _setup(a, b)
+    time.sleep(3600)
+    return {}
 
 
 @pytest.fixture
@@ -57,3 +70,17 @@ def test_a_failing_job_raises_and_closes_the_pool(pool):
         pool.run(_fail, None)
     assert pool.closed and multiprocessing.active_children() == []
     pool.close()  # idempotent
+
+
+def test_a_worker_that_never_starts_is_replaced_once(tmp_path):
+    arrays = {"a": np.arange(5, dtype=np.float32), "b": np.ones((2, 3), np.int32)}
+    with_marker = {"marker": str(tmp_path / "started")}
+    p = WorkerPool(_hang_first, arrays, 2, options=with_marker, timeout=3.0, name="test-pool")
+    try:
+        assert [r[0] for r in p.run(_take_chunks, None, 0)[1:]] == [16.0, 16.0]  # both workers serve
+        assert sorted(c.pid for c in multiprocessing.active_children()) == sorted(q.pid for q in p.procs)
+    finally:
+        p.close()
+    with pytest.raises(WorkersNotReady, match=r"test-pool: workers \[0, 1\] gave no 'ready' within 1 s"):
+        WorkerPool(_hang_first, arrays, 2, timeout=1.0, name="test-pool")  # every start hangs
+    assert multiprocessing.active_children() == []

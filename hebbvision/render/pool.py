@@ -29,7 +29,7 @@ from multiprocessing import connection, shared_memory
 
 import numpy as np
 
-__all__ = ["WorkerPool", "next_chunk"]
+__all__ = ["STARTUP_TIMEOUT", "WorkerPool", "WorkersNotReady", "next_chunk"]
 
 
 def next_chunk(counter) -> int:
@@ -102,6 +102,19 @@ def _worker_main(conn, setup: Callable, arrays_name: str, layout: list, options:
                 block.close()
 
 
+STARTUP_TIMEOUT = 60.0
+"""Seconds a new worker has to report ready before it is replaced (once); a fork then a scene build takes
+milliseconds, a spawn a few seconds of imports."""
+
+
+class WorkersNotReady(TimeoutError):
+    """Workers that gave no answer within the timeout: ``workers``, their indices."""
+
+    def __init__(self, message: str, workers: list[int]):
+        super().__init__(message)
+        self.workers = workers
+
+
 class WorkerPool:
     """``n_workers`` processes, their pipes, a shared chunk counter and the shared blocks by role."""
 
@@ -127,19 +140,18 @@ class WorkerPool:
             for (key, *_), view in zip(layout, _array_views(block.buf, layout).values()):
                 view[...] = arrays[key]
             view = None  # the views must die before the block can close
+            args = (setup, block.name, layout, options or {}, self.counter)
             for _ in range(n_workers):
-                here, there = ctx.Pipe()
-                p = ctx.Process(
-                    target=_worker_main,
-                    daemon=True,
-                    name=name,
-                    args=(there, setup, block.name, layout, options or {}, self.counter),
-                )
-                p.start()
-                there.close()
-                self.procs.append(p)
-                self.conns.append(here)
-            self._wait_all("ready")
+                self.procs.append(None)
+                self.conns.append(None)
+                self._start(len(self.procs) - 1, ctx, name, args)
+            try:
+                self._wait_all("ready", timeout=min(self.timeout, STARTUP_TIMEOUT))
+            except WorkersNotReady as late:
+                # a worker that never starts (seen once, forked under heavy load in CI) is replaced, once
+                for i in late.workers:
+                    self._start(i, ctx, name, args)
+                self._wait_all("ready", workers=late.workers)
         except BaseException:
             self.close()
             raise
@@ -148,6 +160,18 @@ class WorkerPool:
             with contextlib.suppress(BufferError):
                 block.close()
             block.unlink()
+
+    def _start(self, i: int, ctx, name: str, args: tuple) -> None:
+        """Start worker ``i`` (killing the one there, if any)."""
+        if self.procs[i] is not None:
+            self.procs[i].kill()
+            self.procs[i].join(timeout=2.0)
+            self.conns[i].close()
+        here, there = ctx.Pipe()
+        p = ctx.Process(target=_worker_main, daemon=True, name=name, args=(there, *args))
+        p.start()
+        there.close()
+        self.procs[i], self.conns[i] = p, here
 
     @property
     def closed(self) -> bool:
@@ -188,18 +212,21 @@ class WorkerPool:
             except OSError as e:  # the pipe breaks when the worker has died since the last job
                 raise self._died(i) from e
 
-    def _wait_all(self, expected: str) -> list:
-        """Every worker's answer ``expected``; raise on a worker error, death or the timeout."""
-        pending, results = dict(enumerate(self.conns)), [None] * len(self.conns)
-        deadline = time.monotonic() + self.timeout
+    def _wait_all(self, expected: str, timeout: float | None = None, workers: list | None = None) -> list:
+        """Every worker's (or those of ``workers``) answer ``expected``; raise on a worker error, death or
+        the timeout (default: the pool's)."""
+        ids = range(len(self.conns)) if workers is None else workers
+        pending, results = {i: self.conns[i] for i in ids}, [None] * len(self.conns)
+        timeout = self.timeout if timeout is None else timeout
+        deadline = time.monotonic() + timeout
         while pending:
             sentinels = {self.procs[i].sentinel: i for i in pending}
             left = max(0.0, deadline - time.monotonic())
             ready = connection.wait([*pending.values(), *sentinels], timeout=left)
             if not ready:
-                raise TimeoutError(
-                    f"{self.label}: workers {sorted(pending)} gave no {expected!r} "
-                    f"within {self.timeout:.0f} s"
+                raise WorkersNotReady(
+                    f"{self.label}: workers {sorted(pending)} gave no {expected!r} within {timeout:.0f} s",
+                    sorted(pending),
                 )
             for obj in ready:
                 i = sentinels.get(obj)
@@ -231,6 +258,8 @@ class WorkerPool:
 
     def close(self) -> None:
         """Stop the workers (politely, then by force), reap them, free shared memory. Idempotent."""
+        self.procs = [p for p in self.procs if p is not None]  # a start-up that failed half-way
+        self.conns = [c for c in self.conns if c is not None]
         for conn in self.conns:
             with contextlib.suppress(OSError, ValueError):
                 conn.send(None)
