@@ -64,3 +64,10 @@ def sphere_world(radius: float = 20.0, subdivisions: int = 6):
                  uv=None, face_texture=None, textures=(), sky_luminance=0.5,
                  goal_position=np.zeros(3, np.float32),
                  flight_box=np.array([[-1, -1, -1], [1, 1, 1]], np.float32))
+
+
+def cast_every_body(sim, nearness: bool = True):
+    """-> y, mu (B, n): every body of ``sim`` cast at its current pose, held or not (the reference for
+    ``Simulator._render``, which reuses the views of held bodies)."""
+    view = sim.renderer.render(sim.state.rotation, sim.state.p, nearness)
+    return view.y, view.mu

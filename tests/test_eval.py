@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import cast_every_body
 
 from hebbvision import load_config
 from hebbvision.checkpoint import CheckpointError, load_controller
@@ -296,12 +297,7 @@ def test_a_run_that_leaves_the_flight_box_is_stopped_and_no_longer_cast(sim, mon
     runs, cast = [], []
     for every_body in (False, True):
         if every_body:
-
-            def cast_every_body(nearness):
-                view = sim.renderer.render(sim.state.rotation, sim.state.p, nearness)
-                return view.y, view.mu
-
-            monkeypatch.setattr(sim, "_render", cast_every_body)
+            monkeypatch.setattr(sim, "_render", lambda nearness: cast_every_body(sim, nearness))
         before = sim.views_cast
         runs.append(closed_loop(sim, Pushed(), r, p, 3.0, goal=goal, flight_box=box))
         cast.append(sim.views_cast - before)

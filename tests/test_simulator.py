@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from conftest import cast_every_body
 
 from hebbvision import NonFiniteStateError, load_config
 from hebbvision.geometry import rotation_distance
@@ -99,8 +100,7 @@ class CastEveryBody(Simulator):
     """The reference: every body cast at every step, held or not."""
 
     def _render(self, nearness):
-        view = self.renderer.render(self.state.rotation, self.state.p, nearness)
-        return view.y, view.mu
+        return cast_every_body(self, nearness)
 
 
 def test_held_bodies_stay_put_and_are_not_cast_again(sim):

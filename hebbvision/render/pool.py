@@ -141,10 +141,9 @@ class WorkerPool:
                 view[...] = arrays[key]
             view = None  # the views must die before the block can close
             args = (setup, block.name, layout, options or {}, self.counter)
-            for _ in range(n_workers):
-                self.procs.append(None)
-                self.conns.append(None)
-                self._start(len(self.procs) - 1, ctx, name, args)
+            self.procs, self.conns = [None] * n_workers, [None] * n_workers
+            for i in range(n_workers):
+                self._start(i, ctx, name, args)
             try:
                 self._wait_all("ready", timeout=min(self.timeout, STARTUP_TIMEOUT))
             except WorkersNotReady as late:
