@@ -35,6 +35,7 @@ from . import __version__
 from .atomic import TEMP_SUFFIX, atomic_path, atomic_write_text
 from .config import Config, config_yaml, save_config
 from .interrupts import deferred_interrupts
+from .provenance import code_version
 from .tb import eye_image
 
 __all__ = [
@@ -192,7 +193,8 @@ class RunDir:
                 shutil.rmtree(target)
             else:
                 target.unlink(missing_ok=True)
-        record = {"program": self.program, "started": _now(), "argv": sys.argv, "hebbvision": __version__}
+        record = {"program": self.program, "started": _now(), "argv": sys.argv, "hebbvision": __version__,
+                  "code": code_version()}
         previous = self.path / RUN_FILE
         if self._continuing and previous.is_file():
             with contextlib.suppress(ValueError, OSError):

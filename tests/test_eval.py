@@ -35,6 +35,7 @@ from hebbvision.geometry import DEG, rotation_distance
 from hebbvision.programs import evaluate as evaluate_program
 from hebbvision.programs.cli import eval_main
 from hebbvision.programs.evaluate import evaluate
+from hebbvision.provenance import code_version
 from hebbvision.scenes import world_from_config
 from hebbvision.simulator import Simulator
 
@@ -447,6 +448,24 @@ def test_work_items_round_trip_through_their_files(tmp_path):
     assert np.array_equal(got["example"]["t"], np.arange(4.0))
     assert got["example"]["flight"].y.dtype == np.float32
     assert back.load("eval", "hebbian ab12", 3) is None and back.resumed == 1
+    assert store.by_code == back.by_code == {code_version(): 1}  # counted by the code that flew it
+
+
+def test_an_item_of_another_code_version_is_counted_apart(tmp_path, monkeypatch):
+    """Items record the code that flew them; one of an older version (no record) is 'unrecorded'."""
+    from hebbvision.evaluation import items
+
+    store = items.ItemStore(tmp_path, {"config": "x"}, resume=False)
+    store.begin()
+    store.save("eval", "pd known", 0, {"seconds": 1.0})
+    monkeypatch.setattr(items, "code_version", lambda: "0.0.9+gabc")
+    store.save("eval", "pd known", 1, {"seconds": 2.0})
+    path = tmp_path / "items" / "eval-pd-b0002.npz"  # as an earlier version wrote it: no code record
+    np.savez(path, **{k: v for k, v in np.load(tmp_path / "items" / "eval-pd-b0000.npz").items()
+                      if k != "__code__"})  # fmt: skip
+    back = items.ItemStore(tmp_path, {"config": "x"}, resume=True)
+    assert [back.load("eval", "pd known", j)["seconds"] for j in (0, 1, 2)] == [1.0, 2.0, 1.0]
+    assert back.by_code == {code_version(): 1, "0.0.9+gabc": 1, "unrecorded": 1}
 
 
 def test_an_interrupted_evaluation_resumes_to_the_same_summary(cli_run, checkpoints, tmp_path, monkeypatch):
@@ -478,6 +497,9 @@ def test_an_interrupted_evaluation_resumes_to_the_same_summary(cli_run, checkpoi
     assert eval_main([*argv, "--resume"]) == 0  # photometric added: only its 2 items are flown
     two = json.loads((out / "summary.json").read_text())
     assert two["resumed_items"] == 6 and one["resumed_items"] == 0
+    n_items = len(list((out / "items").glob("*.npz")))  # loaded and flown, counted by the code that flew them
+    assert list(one["items_by_code_version"]) == [code_version()]
+    assert two["items_by_code_version"] == {code_version(): n_items}
     for label, entry in one["controllers"].items():
         assert two["controllers"][label]["runs"] == entry["runs"], label
         assert two["controllers"][label]["example"] == entry["example"], label

@@ -16,6 +16,7 @@ import torch
 
 from hebbvision.checkpoint import load_checkpoint, save_checkpoint
 from hebbvision.programs.cli import eval_main, train_main, view_main
+from hebbvision.provenance import code_version
 from hebbvision.rundir import LOCK_FILE, RunDir, RunDirError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -71,7 +72,8 @@ def test_two_runs_at_once_leave_one_consistent_directory(finished_run):
     config = (out / "config.yaml").read_text()
     _, meta = load_checkpoint(out / "checkpoint.safetensors")
     assert f"seed: {seed}" in config and meta["config"] == config
-    assert json.loads((out / "run.json").read_text())["program"] == "hebbvision-train"
+    record = json.loads((out / "run.json").read_text())
+    assert record["program"] == "hebbvision-train" and record["code"] == code_version()
     assert json.loads((out / "summary.json").read_text())["episodes"] == 32
 
 
@@ -323,3 +325,33 @@ def test_a_second_ctrl_c_waits_for_the_checkpoint_and_summary(tmp_path, monkeypa
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert meta["interrupted"] and meta["next_batch"] == 1
     assert summary["interrupted"] and summary["episodes"] == 8
+
+
+def test_code_version_names_the_commit_only_of_a_checkout_that_tracks_the_package(monkeypatch):
+    """A git checkout of hebbvision: version + commit (+ .dirty); an installed copy, even one inside some
+    other repository (the file is not tracked there), or no git at all: the version alone."""
+    from hebbvision import __version__, provenance
+
+    def fake_git(tracked: bool, dirty: bool):
+        answers = {"ls-files": "provenance.py" if tracked else None, "rev-parse": "0123456789ab",
+                   "status": " M hebbvision/eye.py" if dirty else ""}  # fmt: skip
+        return lambda *args: answers[args[0]]
+
+    commit = f"{__version__}+g0123456789ab"
+    cases = [((True, False), commit), ((True, True), f"{commit}.dirty"), ((False, False), __version__)]
+    try:
+        for flags, expected in cases:
+            monkeypatch.setattr(provenance, "_git", fake_git(*flags))
+            provenance.code_version.cache_clear()
+            assert provenance.code_version() == expected
+        monkeypatch.undo()  # the real _git, with subprocess.run failing as if git were not installed
+
+        def no_git(*args, **kwargs):
+            raise FileNotFoundError("git")
+
+        monkeypatch.setattr(provenance.subprocess, "run", no_git)
+        provenance.code_version.cache_clear()
+        assert provenance.code_version() == __version__
+    finally:
+        monkeypatch.undo()
+        provenance.code_version.cache_clear()

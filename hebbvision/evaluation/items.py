@@ -5,11 +5,12 @@ A paper-grade evaluation is hours of flying (configs/eval-paper.yaml: about an h
 and ``hebbvision-eval --resume`` flies only the items that are missing. Each item is one ``.npz`` file
 (numpy arrays only, read with ``allow_pickle=False``: loading never executes code from the file),
 written atomically, so a kill mid-write leaves no half item, and it records which controller flew it
-(label and checkpoint sha256). DIR/items/key.json records the resolved config the items are results of,
-the learning sections and the controller list aside: a resume with another config is refused with the
-differences named (the items would no longer be the same runs), while a resume with controllers added
-flies only the new ones (the runs, their initial conditions and every law's gain matching do not depend
-on the other controllers).
+(label and checkpoint sha256) and which code (``provenance.code_version``: summary.json counts the
+items by version, so a table of items flown by several versions says so). DIR/items/key.json records
+the resolved config the items are results of, the learning sections and the controller list aside: a
+resume with another config is refused with the differences named (the items would no longer be the
+same runs), while a resume with controllers added flies only the new ones (the runs, their initial
+conditions and every law's gain matching do not depend on the other controllers).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import torch
 from ..animation import FlightRecord
 from ..atomic import atomic_path
 from ..config import config_to_dict
+from ..provenance import code_version
 from ..rundir import write_json
 from .controllers import EvalSetupError
 
@@ -35,6 +37,8 @@ _KEY = "key.json"
 _SEP = "/"
 _MANIFEST = "__manifest__"
 _WHO = "__controller__"
+_CODE = "__code__"
+_UNRECORDED = "unrecorded"
 
 
 class ResumeError(EvalSetupError):
@@ -74,6 +78,9 @@ class ItemStore:
         if resume:
             self._check(key)
         self.resumed = 0
+        self.by_code: dict[str, int] = {}
+        """Items saved or loaded, counted by the code version that flew them ("unrecorded": an item of a
+        version before items recorded it)."""
 
     def _check(self, key: dict) -> None:
         stored = self.path / _KEY
@@ -110,8 +117,13 @@ class ItemStore:
         _flatten(result, "", arrays, manifest)
         arrays[_MANIFEST] = np.frombuffer(json.dumps(manifest).encode(), dtype=np.uint8)
         arrays[_WHO] = np.frombuffer(who.encode(), dtype=np.uint8)
+        arrays[_CODE] = np.frombuffer(code_version().encode(), dtype=np.uint8)
         with atomic_path(self._file(phase, who, j)) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, **arrays)  # a file object: numpy adds no ".npz" to the temporary name
+        self._count(code_version())
+
+    def _count(self, code: str) -> None:
+        self.by_code[code] = self.by_code.get(code, 0) + 1
 
     def load(self, phase: str, who: str, j: int) -> dict | None:
         """The item flown before (``resume`` only) by the same controller (label and checkpoint), or None:
@@ -124,7 +136,8 @@ class ItemStore:
                 if bytes(data[_WHO]).decode() != who:
                     return None
                 manifest = json.loads(bytes(data[_MANIFEST]).decode())
-                skip = (_MANIFEST, _WHO)
+                code = bytes(data[_CODE]).decode() if _CODE in data.files else _UNRECORDED
+                skip = (_MANIFEST, _WHO, _CODE)
                 result = _unflatten({k: data[k] for k in data.files if k not in skip}, manifest)
         except (OSError, ValueError, KeyError, zipfile.BadZipFile) as err:
             raise ResumeError(
@@ -132,6 +145,7 @@ class ItemStore:
                 "another version: delete it (that work item is flown again) and resume"
             ) from None
         self.resumed += 1
+        self._count(code)
         return result
 
 

@@ -154,6 +154,7 @@ def _evaluate(cfg: Config, run: RunDir, checkpoints, progress: bool, resume: boo
         goal_position = goal.position.tolist()
     resumed = sum_over_ranks(store.resumed)  # every rank takes part in the reduction
     gathered = gather_objects((results, sweep), world_size)
+    by_code = gather_objects(store.by_code, world_size)
     if rank != 0:
         return {}
     merged = {k: v for part, _ in gathered for k, v in part.items()}
@@ -166,6 +167,10 @@ def _evaluate(cfg: Config, run: RunDir, checkpoints, progress: bool, resume: boo
         summary["gain_sweep"] = _sweep_summary(gathered, controllers, levels, index, n_batches)
     summary["world_size"] = world_size
     summary["resumed_items"] = resumed  # work items read back from DIR/items, not flown (--resume)
+    # which code flew the items: a resumed evaluation may mix versions (its key guards only the config)
+    summary["items_by_code_version"] = {
+        code: sum(part.get(code, 0) for part in by_code) for code in sorted({c for p in by_code for c in p})
+    }
     summary["seconds"] = round(time.perf_counter() - start, 3)
     _write(out, cfg, summary, {e.label: merged[(c, 0)]["example"] for c, e in enumerate(controllers)})
     if frames is not None:
