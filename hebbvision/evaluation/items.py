@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -78,7 +79,7 @@ class ItemStore:
         if resume:
             self._check(key)
         self.resumed = 0
-        self.by_code: dict[str, int] = {}
+        self.by_code: Counter[str] = Counter()
         """Items saved or loaded, counted by the code version that flew them ("unrecorded": an item of a
         version before items recorded it)."""
 
@@ -117,13 +118,11 @@ class ItemStore:
         _flatten(result, "", arrays, manifest)
         arrays[_MANIFEST] = np.frombuffer(json.dumps(manifest).encode(), dtype=np.uint8)
         arrays[_WHO] = np.frombuffer(who.encode(), dtype=np.uint8)
-        arrays[_CODE] = np.frombuffer(code_version().encode(), dtype=np.uint8)
+        code = code_version()
+        arrays[_CODE] = np.frombuffer(code.encode(), dtype=np.uint8)
         with atomic_path(self._file(phase, who, j)) as tmp, open(tmp, "wb") as fh:
             np.savez(fh, **arrays)  # a file object: numpy adds no ".npz" to the temporary name
-        self._count(code_version())
-
-    def _count(self, code: str) -> None:
-        self.by_code[code] = self.by_code.get(code, 0) + 1
+        self.by_code[code] += 1
 
     def load(self, phase: str, who: str, j: int) -> dict | None:
         """The item flown before (``resume`` only) by the same controller (label and checkpoint), or None:
@@ -145,7 +144,7 @@ class ItemStore:
                 "another version: delete it (that work item is flown again) and resume"
             ) from None
         self.resumed += 1
-        self._count(code)
+        self.by_code[code] += 1
         return result
 
 

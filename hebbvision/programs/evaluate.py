@@ -17,6 +17,7 @@ import os
 import sys
 import tempfile
 import time
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -168,9 +169,7 @@ def _evaluate(cfg: Config, run: RunDir, checkpoints, progress: bool, resume: boo
     summary["world_size"] = world_size
     summary["resumed_items"] = resumed  # work items read back from DIR/items, not flown (--resume)
     # which code flew the items: a resumed evaluation may mix versions (its key guards only the config)
-    summary["items_by_code_version"] = {
-        code: sum(part.get(code, 0) for part in by_code) for code in sorted({c for p in by_code for c in p})
-    }
+    summary["items_by_code_version"] = dict(sorted(sum(by_code, Counter()).items()))
     summary["seconds"] = round(time.perf_counter() - start, 3)
     _write(out, cfg, summary, {e.label: merged[(c, 0)]["example"] for c, e in enumerate(controllers)})
     if frames is not None:
