@@ -4,14 +4,19 @@
 # the true eye), for direction jitter, dead ommatidia and a smooth mirror warp from none to severe; then a
 # global change of illumination between learning and flight (x0.5, x2), with and without the divisive
 # adaptation stage. Every evaluation: forest, the same 61 initial conditions (the example, 30 runs from
-# 10 deg, 30 from 10 deg + 0.25 m), 10 s runs, K = 4 acceptance sub-rays, strict criteria, matched gains.
+# 10 deg, 30 from 10 deg + 0.25 m), K = 4 acceptance sub-rays, strict criteria, matched gains.
 #   reproduce/faults.sh [RUNS_DIR] [PAPER_CHECKPOINT] [STAGE]
 # PAPER_CHECKPOINT: a paper-scale (40,000 episodes) forest checkpoint for the mid-scale check (default: trained
-# here with configs/forest.yaml, ~30 min more). STAGE: train | eval | sweep-train | sweep-eval | table | all
-# (default): train and eval are the README's verdicts (the perfect eye, jitter 3 deg, 10 % dead, the severe
-# mirror, the lighting arms), sweep-* the other fault levels of the figure. A run whose directory already
-# holds its result is skipped, so the script can be stopped and started again. TRIALS (default 30) sets the
-# runs per level (the README's table used what it says).
+# here with configs/forest.yaml, ~30 min more; none: left out). STAGE:
+#   train        the laws of the verdicts: the perfect eye, jitter 3 deg, 10 % dead, the severe mirror, and
+#                the perfect eye with the adaptation stage
+#   verdicts     their evaluations on the faulty eyes
+#   eval         the verdicts, then the lighting arms
+#   sweep-train, sweep-eval   the other fault levels of the figure
+#   table        the tables and the figure;  all (default): everything in this order
+# A run whose directory already holds its result is skipped, so the script can be stopped and started
+# again. TRIALS (default 30) sets the runs per level, DURATION (default 10) the seconds of every flight (the
+# README's tables used what they say).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=${BIN:-.venv/bin}   # where the README setup installed the programs
@@ -19,11 +24,12 @@ runs=${1:-runs/faults}
 paper=${2:-$runs/paper/checkpoint.safetensors}
 stage=${3:-all}
 trials=${TRIALS:-30}
+duration=${DURATION:-10}
 mkdir -p "$runs"
 
 # mid-scale bootstrapping (README: why 8,192 + 8,192 episodes), fault seed 1 throughout
 train_args=(--config configs/forest.yaml --bootstrap.episodes 8192 --bootstrap.force_episodes 8192 --progress false)
-eval_args=(--config configs/forest.yaml --eval.subrays 4 --eval.duration 10 --eval.trials "$trials"
+eval_args=(--config configs/forest.yaml --eval.subrays 4 --eval.duration "$duration" --eval.trials "$trials"
   --eval.rot_levels_deg "[10]" --eval.trans_levels_m "[]" --eval.joint_levels "[[10, 0.25]]"
   --eval.example_rot_deg 10 --eval.example_trans_m 0.25 --progress false)
 declare -A faults=(
@@ -60,17 +66,27 @@ evaluate() {  # OUT FAULTS CONTROLLERS [ARGS...]
 }
 
 if [[ $stage == train || $stage == all ]]; then
-  [[ -f "$paper" ]] || "$bin/hebbvision-train" --config configs/forest.yaml --progress false --out "$(dirname "$paper")"
+  [[ $paper == none || -f "$paper" ]] || "$bin/hebbvision-train" --config configs/forest.yaml --progress false \
+    --out "$(dirname "$paper")"
   train perfect "[]"
   train adapt "[]" --optics.adaptation divisive
   for name in "${verdicts[@]}"; do train "$name" "${faults[$name]}"; done
 fi
 
-if [[ $stage == eval || $stage == all ]]; then
+if [[ $stage == eval || $stage == verdicts || $stage == all ]]; then
   # the perfect eye: the mid-scale law, the paper-scale one, the known-geometry laws
   trained perfect
+  paper_args=(--checkpoint "$paper"); [[ $paper == none ]] && paper_args=()
   evaluate eval-perfect "[]" "[checkpoint, pd, photometric]" \
-    --checkpoint "$runs/perfect/checkpoint.safetensors" --checkpoint "$paper"
+    --checkpoint "$runs/perfect/checkpoint.safetensors" "${paper_args[@]}"
+  for name in "${verdicts[@]}"; do  # PD and photometric from the nominal map, PD from the true one
+    trained "$name"
+    evaluate "eval-$name" "${faults[$name]}" "[checkpoint, pd, photometric, pd@true]" \
+      --checkpoint "$runs/$name/checkpoint.safetensors"
+  done
+fi
+
+if [[ $stage == eval || $stage == all ]]; then
   # lighting between learning and flight: the plain eye's laws, then with the adaptation stage
   for gain in 0.5 2; do
     evaluate "eval-light$gain" "[]" "[checkpoint, pd, photometric]" \
@@ -80,11 +96,6 @@ if [[ $stage == eval || $stage == all ]]; then
   for gain in 1 0.5 2; do
     evaluate "eval-adapt-light$gain" "[]" "[checkpoint, pd, photometric]" --optics.adaptation divisive \
       --checkpoint "$runs/adapt/checkpoint.safetensors" --eval.light_gain "$gain"
-  done
-  for name in "${verdicts[@]}"; do  # PD and photometric from the nominal map, PD from the true one
-    trained "$name"
-    evaluate "eval-$name" "${faults[$name]}" "[checkpoint, pd, photometric, pd@true]" \
-      --checkpoint "$runs/$name/checkpoint.safetensors"
   done
 fi
 
