@@ -10,8 +10,10 @@ Forest world, the 1,398-ommatidia eye, B = 256 random free poses, K = 1 and K = 
   reduction, nearness), counted as the rays it casts.
 - renderer_embree_mp: the same with `embree-mp` (worker processes, all cores).
 Ratios: to one raw core (`*_over_raw`) and, for embree-mp, to the N-process limit (`*_over_limit`,
-its parallel efficiency). Targets (issue 18): renderer_embree / raw >= 0.85; renderer_embree_mp /
-limit >= 0.9 at K = 1 and K = 7.
+its parallel efficiency), each of the best rates; `*_paired_*`: the median over rounds of the same ratio
+within one round, whose contenders ran seconds apart (this VM's speed drifts between rounds, so a ratio
+of two best rates may pair a fast minute of one with a slow minute of the other). Targets (issue 18):
+renderer_embree / raw >= 0.85; renderer_embree_mp / limit >= 0.9 at K = 1 and K = 7.
 """
 
 from __future__ import annotations
@@ -47,16 +49,21 @@ def case(world, eye, rot, pos, k: int, rounds: int = 6) -> dict:
         "embree": (n_rays, lambda: best_seconds(lambda: single.render(rot, pos), repeats=1)),
         "embree-mp": (n_rays, lambda: best_seconds(lambda: multi.render(rot, pos), repeats=1)),
     }
-    rates = dict.fromkeys(contenders, 0.0)
+    rates, rounds_of = dict.fromkeys(contenders, 0.0), []
     try:
         for _ in range(rounds):
-            for name, (count, seconds) in contenders.items():
-                rates[name] = max(rates[name], count / seconds())
+            this_round = {name: count / seconds() for name, (count, seconds) in contenders.items()}
+            rounds_of.append(this_round)
+            rates = {name: max(rates[name], rate) for name, rate in this_round.items()}
     finally:
         limit.close()
         single.close()
         multi.close()
     raw, lim = rates["raw"], rates["limit"]
+
+    def paired(a: str, b: str) -> float:  # median over rounds of a / b within the round (adjacent seconds)
+        return round(float(np.median([r[a] / r[b] for r in rounds_of])), 3)
+
     return {
         f"K{k}_raw_embreex_rays_per_s": round(raw),
         f"K{k}_raw_{processes}proc_limit_rays_per_s": round(lim),
@@ -66,6 +73,8 @@ def case(world, eye, rot, pos, k: int, rounds: int = 6) -> dict:
         f"K{k}_ratio_renderer_embree_over_raw": round(rates["embree"] / raw, 3),
         f"K{k}_ratio_renderer_embree_mp_over_raw": round(rates["embree-mp"] / raw, 3),
         f"K{k}_ratio_renderer_embree_mp_over_limit": round(rates["embree-mp"] / lim, 3),
+        f"K{k}_paired_renderer_embree_over_raw": paired("embree", "raw"),
+        f"K{k}_paired_renderer_embree_mp_over_limit": paired("embree-mp", "limit"),
     }
 
 
