@@ -14,9 +14,9 @@
 #   eval         the verdicts, then the lighting arms
 #   sweep-train, sweep-eval   the other fault levels of the figure
 #   table        the tables and the figure;  all (default): everything in this order
-# A run whose directory already holds its result is skipped, so the script can be stopped and started
-# again. TRIALS (default 30) sets the runs per level, DURATION (default 10) the seconds of every flight (the
-# README's tables used what they say).
+# A run whose directory already holds its result is skipped and an interrupted evaluation resumes, so the
+# script can be stopped and started again. TRIALS (default 30) sets the runs per level, DURATION (default
+# 10) the seconds of every flight (the README's tables used what they say).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=${BIN:-.venv/bin}   # where the README setup installed the programs
@@ -61,8 +61,10 @@ evaluate() {  # OUT FAULTS CONTROLLERS [ARGS...]
   local out=$1 spec=$2 controllers=$3
   shift 3
   [[ -f "$runs/$out/summary.json" ]] && return
+  local again=(--overwrite)  # an interrupted evaluation resumes: only its unfinished items are flown
+  [[ -f "$runs/$out/items/key.json" ]] && again=(--resume)
   "$bin/hebbvision-eval" "${eval_args[@]}" --eye.faults "$spec" --eval.controllers "$controllers" "$@" \
-    --overwrite --out "$runs/$out"
+    "${again[@]}" --out "$runs/$out"
 }
 
 if [[ $stage == train || $stage == all ]]; then
