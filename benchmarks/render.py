@@ -49,16 +49,15 @@ def case(world, eye, rot, pos, k: int, rounds: int = 6) -> dict:
         "embree": (n_rays, lambda: best_seconds(lambda: single.render(rot, pos), repeats=1)),
         "embree-mp": (n_rays, lambda: best_seconds(lambda: multi.render(rot, pos), repeats=1)),
     }
-    rates, rounds_of = dict.fromkeys(contenders, 0.0), []
+    rounds_of = []  # {contender: rate} of each round
     try:
         for _ in range(rounds):
-            this_round = {name: count / seconds() for name, (count, seconds) in contenders.items()}
-            rounds_of.append(this_round)
-            rates = {name: max(rates[name], rate) for name, rate in this_round.items()}
+            rounds_of.append({name: count / seconds() for name, (count, seconds) in contenders.items()})
     finally:
         limit.close()
         single.close()
         multi.close()
+    rates = {name: max(r[name] for r in rounds_of) for name in contenders}  # best of the rounds
     raw, lim = rates["raw"], rates["limit"]
 
     def paired(a: str, b: str) -> float:  # median over rounds of a / b within the round (adjacent seconds)
