@@ -11,6 +11,8 @@
 #   train        the laws of the verdicts: the perfect eye, jitter 3 deg, 10 % dead, the severe mirror, and
 #                the perfect eye with the adaptation stage
 #   verdicts     their evaluations on the faulty eyes
+#   seeds        the perfect eye's law learned with two more training seeds (run.seed 1, 2), evaluated on
+#                the same initial conditions: how much of a law's success is its training draw's
 #   eval         the verdicts, then the lighting arms
 #   sweep-train, sweep-eval   the other fault levels of the figure
 #   table        the tables and the figure;  all (default): everything in this order
@@ -45,6 +47,7 @@ declare -A faults=(
 )
 verdicts=(jitter3 dead10 mirror15)        # the README's verdicts
 sweep=(jitter6 dead20 mirror5 jitter1 dead5)  # the rest of the figure
+seeds=(1 2)                               # training seeds beside the default 0 (stage seeds)
 
 train() {  # NAME FAULTS [ARGS...]
   local name=$1 spec=$2
@@ -86,6 +89,16 @@ if [[ $stage == eval || $stage == verdicts || $stage == all ]]; then
     evaluate "eval-$name" "${faults[$name]}" "[checkpoint, pd, photometric, pd@true]" \
       --checkpoint "$runs/$name/checkpoint.safetensors"
   done
+fi
+
+if [[ $stage == seeds || $stage == all ]]; then
+  # its own directory: the fault table of $runs/seeds is the perfect eye's, one row per training seed
+  checkpoints=()
+  for seed in "${seeds[@]}"; do
+    train "seeds/perfect-seed$seed" "[]" --run.seed "$seed"
+    checkpoints+=(--checkpoint "$runs/seeds/perfect-seed$seed/checkpoint.safetensors")
+  done
+  evaluate seeds/eval-perfect "[]" "[checkpoint]" "${checkpoints[@]}"
 fi
 
 if [[ $stage == eval || $stage == all ]]; then
