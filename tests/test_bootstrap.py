@@ -177,21 +177,26 @@ def run_train(args, **kw):
 # dense P^-1 tensors, issue 14: cosine_tau 0.211 -> 0.449; then the motion saturation (bootstrap.
 # motion_saturation 4): cosine_tau 0.449 -> 0.140, c_a, c_b and A, B rescaled by the calibration. The
 # accumulated sums (P, M, N, the Prop. 9 correlations) are unchanged throughout.)
-SMOKE_TRAIN = {"cosine_tau": 0.14032561255540363, "cosine_f": -0.04019492700922179,
-               "prop9_corr_M": 0.06452562104778159, "prop9_corr_N": 0.005525063926889157}  # fmt: skip
-SMOKE_CALIBRATION = {"c_a": 3822316246.6012764, "c_b": 1691724.8287856134}
+# Pinned on the machine CI runs on: the same code on a new machine (AMD EPYC, fresh install; not trimesh or
+# numba: their older versions gave the same numbers there)
+# moved the learned numbers (c_a 8 %, cosine_tau 0.140 -> 0.130, the image mean 2e-4) while the laws
+# that learn nothing moved 3e-4 at most (PD, photometric examples): 64 episodes form an ill-conditioned
+# law that magnifies the last bits of the renders. On another machine, re-pin them from its smoke run.
+SMOKE_TRAIN = {"cosine_tau": 0.12979828751188577, "cosine_f": -0.04033442565920853,
+               "prop9_corr_M": 0.06520849083170666, "prop9_corr_N": 0.005510615835851389}  # fmt: skip
+SMOKE_CALIBRATION = {"c_a": 4124448474.9975667, "c_b": 1691940.4755287338}
 SMOKE_TENSORS = {  # name: (sum, norm) in float64
-    "A": (-0.40715414079431145, 0.18832026846978217),
-    "B": (1.7740465124831957, 7.442531593734284),
-    "P": (5880.404121342122, 12.834613359334682),
-    "y_offset": (477.1361965537071, 12.78977010922994),
-    "acc.M_sum": (-4.323219921975985e-08, 1.3904350174112785e-09),
+    "A": (-0.2679336280558116, 0.20368705074774837),
+    "B": (1.7873434458295598, 7.4430683069444346),
+    "P": (5890.231058410089, 12.858397827023822),
+    "y_offset": (477.2349584400654, 12.792457053283519),
+    "acc.M_sum": (-3.6022115560807726e-08, 1.3910967486689697e-09),
     "acc.N_sum": (-0.0034988891416668872, 0.00017082123549831452),
 }
 SMOKE_EXAMPLE = {  # controller: convergent example's settled (rotation deg, translation m), gain-matched
-    "hebbian": (4.974478244781494, 0.19191907346248627),  # (unsaturated: 5.1646, 0.19988)
-    "pd": (4.78582763671875, 0.21092694997787476),  # (2.9957, 0.19985)
-    "photometric": (4.783447742462158, 0.1991737335920334),  # (4.7813, 0.19904)
+    "hebbian": (4.9915924072265625, 0.1919427514076233),  # (unsaturated: 5.1646, 0.19988)
+    "pd": (4.78593111038208, 0.21086974442005157),  # (2.9957, 0.19985)
+    "photometric": (4.783332824707031, 0.19914941489696503),  # (4.7813, 0.19904)
     "none": (5.0, 0.19999998807907104),
 }
 

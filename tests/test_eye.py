@@ -16,8 +16,14 @@ A = torch.tensor([0.3, -0.7, 0.5], dtype=torch.float64)
 
 
 def _rel_err(est: torch.Tensor, ref: torch.Tensor) -> float:
-    """Median over ommatidia of |est − ref| / |ref|."""
-    return float(((est - ref).norm(dim=-1) / ref.norm(dim=-1)).median())
+    """Median over ommatidia of |est − ref| / |ref|, where ref does not vanish.
+
+    Where it does (x·y's gradient at the poles, which an icosphere has as vertices) the ratio is 0/0 or
+    inf, and one NaN makes torch's median NaN.
+    """
+    size = ref.norm(dim=-1)
+    keep = size > 1e-9 * float(size.max())
+    return float(((est - ref).norm(dim=-1)[keep] / size[keep]).median())
 
 
 def _linear(s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
