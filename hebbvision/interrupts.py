@@ -10,7 +10,38 @@ import sys
 import threading
 from collections.abc import Iterator
 
-__all__ = ["deferred_interrupts"]
+__all__ = ["deferred_interrupts", "interrupts_seen", "recording_interrupts"]
+
+_seen = 0
+"""Ctrl-Cs this process has received through the handlers here (raised, held back, or swallowed later)."""
+
+
+def interrupts_seen() -> int:
+    """How many Ctrl-Cs reached the handlers of this module: one may have been swallowed since (trimesh
+    catches BaseException around its lazy imports) and surface as another error, e.g. a renderer worker
+    that the same Ctrl-C stopped."""
+    return _seen
+
+
+def _record_and_raise(signum, frame) -> None:
+    global _seen
+    _seen += 1
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def recording_interrupts() -> Iterator[None]:
+    """Python's own Ctrl-C (KeyboardInterrupt at once) that also counts it for ``interrupts_seen``; a
+    no-op where SIGINT is ignored or handled by someone else, and outside the main thread."""
+    main = threading.current_thread() is threading.main_thread()
+    if not main or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield
+        return
+    signal.signal(signal.SIGINT, _record_and_raise)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 class _Guard:
@@ -25,6 +56,8 @@ class _Guard:
         self.holding = True
 
     def __call__(self, signum, frame) -> None:
+        global _seen
+        _seen += 1
         if not self.holding:
             self.holding = True  # from now on the block writes what must not be lost
             raise KeyboardInterrupt

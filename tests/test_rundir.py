@@ -262,8 +262,9 @@ def test_ctrl_c_before_the_run_starts_exits_130_and_leaves_nothing(tmp_path, whe
             assert proc.poll() is None and time.monotonic() < deadline
             time.sleep(0.05)
     ctrl_c(proc)
-    assert proc.wait(timeout=300) == 130
+    rc = proc.wait(timeout=300)
     err = proc.stderr.read()
+    assert rc == 130, err
     assert "Traceback" not in err and "hebbvision-train: interrupted" in err, err
     assert not out.exists()
 
@@ -294,6 +295,37 @@ def test_a_ctrl_c_swallowed_during_the_imports_still_stops_the_program(monkeypat
     finally:
         signal.signal(signal.SIGINT, outer)
     assert ran == [] and "hebbvision-train: interrupted" in capsys.readouterr().err
+
+
+def test_an_error_after_a_swallowed_ctrl_c_is_reported_as_the_interruption(monkeypatch, capsys):
+    """A Ctrl-C during the set-up that a library swallows stops the renderer's worker all the same (the
+    whole process group gets it), and the program then finds the worker dead: that is the interruption,
+    exit 130, not a crash (CI: exit 1). Without a Ctrl-C the same error is still raised."""
+    import types
+
+    import hebbvision.programs.cli as cli
+
+    def set_up_like_trimesh(argv):
+        if argv:
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.5)  # the signal is handled here, inside the try
+            except BaseException:  # what trimesh does around its lazy imports
+                pass
+        raise RuntimeError("hebbvision-worker: worker 0 (pid 1) died, exit code 1")
+
+    program = types.SimpleNamespace(main=set_up_like_trimesh)
+    monkeypatch.setattr(cli, "importlib", types.SimpleNamespace(import_module=lambda name: program))
+    outer = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal
+    try:
+        with pytest.raises(RuntimeError, match="died"):
+            cli.run_program("hebbvision-train", "train", [])
+        assert cli.run_program("hebbvision-train", "train", ["ctrl-c"]) == 130
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+    finally:
+        signal.signal(signal.SIGINT, outer)
+    err = capsys.readouterr().err
+    assert "hebbvision-train: interrupted (RuntimeError after the Ctrl-C)" in err and "Traceback" not in err
 
 
 def test_a_second_ctrl_c_waits_for_the_checkpoint_and_summary(tmp_path, monkeypatch, request):

@@ -14,7 +14,7 @@ import importlib
 import os
 import sys
 
-from ..interrupts import deferred_interrupts
+from ..interrupts import deferred_interrupts, interrupts_seen, recording_interrupts
 
 __all__ = [
     "compare_main", "contrast_main", "eval_main", "fault_table_main", "fly_main", "table_main",
@@ -45,20 +45,28 @@ def run_program(prog: str, module: str, argv: list[str] | None) -> int:
     debug = "--debug" in argv or os.environ.get("HEBBVISION_DEBUG", "") not in ("", "0")
     argv = [a for a in argv if a != "--debug"]
     handled: tuple[type[Exception], ...] = ()
+    seen = interrupts_seen()  # Ctrl-Cs before this run (a process may run several) are not this run's
     try:
         # a Ctrl-C during the imports is raised once they are done: trimesh imports its optional
         # dependencies (scipy, networkx, ...) under `except BaseException`, which swallowed the
         # KeyboardInterrupt, and the run went on as if never interrupted (or failed on a half-imported module)
-        with deferred_interrupts():
-            handled = user_errors()
-            program = importlib.import_module(f"{__package__}.{module}")
-        return program.main(argv)
+        with recording_interrupts():
+            with deferred_interrupts():
+                handled = user_errors()
+                program = importlib.import_module(f"{__package__}.{module}")
+            return program.main(argv)
     except KeyboardInterrupt:
         if debug:
             raise
         print(f"\n{prog}: interrupted", file=sys.stderr)
         return 130
     except Exception as err:
+        if interrupts_seen() > seen and not debug:
+            # an error after a Ctrl-C is the Ctrl-C's: a library swallowed the KeyboardInterrupt (trimesh
+            # catches BaseException around lazy imports) and a renderer worker the same Ctrl-C stopped was
+            # found dead later (CI: exit 1 instead of 130 for a Ctrl-C during the set-up)
+            print(f"\n{prog}: interrupted ({type(err).__name__} after the Ctrl-C)", file=sys.stderr)
+            return 130
         if debug or not isinstance(err, (*handled, OSError)):
             raise
         if isinstance(err, OSError) and not isinstance(err, handled):
