@@ -177,11 +177,11 @@ def run_train(args, **kw):
 # dense P^-1 tensors, issue 14: cosine_tau 0.211 -> 0.449; then the motion saturation (bootstrap.
 # motion_saturation 4): cosine_tau 0.449 -> 0.140, c_a, c_b and A, B rescaled by the calibration. The
 # accumulated sums (P, M, N, the Prop. 9 correlations) are unchanged throughout.)
-# Pinned on the machine CI runs on: the same code on a new machine (AMD EPYC, fresh install; not trimesh or
-# numba: their older versions gave the same numbers there)
-# moved the learned numbers (c_a 8 %, cosine_tau 0.140 -> 0.130, the image mean 2e-4) while the laws
-# that learn nothing moved 3e-4 at most (PD, photometric examples): 64 episodes form an ill-conditioned
-# law that magnifies the last bits of the renders. On another machine, re-pin them from its smoke run.
+# Pinned on the machine CI runs on: the same code on a new machine (AMD EPYC, fresh install) moved the
+# learned numbers (c_a 8 %, cosine_tau 0.140 -> 0.130, the image mean 2e-4; not trimesh or numba: their
+# older versions gave the same numbers there) while the laws that learn nothing moved 3e-4 at most (PD,
+# photometric examples): 64 episodes form an ill-conditioned law that magnifies the last bits of the
+# renders. On another machine, re-pin them from its smoke run.
 SMOKE_TRAIN = {"cosine_tau": 0.12979828751188577, "cosine_f": -0.04033442565920853,
                "prop9_corr_M": 0.06520849083170666, "prop9_corr_N": 0.005510615835851389}  # fmt: skip
 SMOKE_CALIBRATION = {"c_a": 4124448474.9975667, "c_b": 1691940.4755287338}

@@ -325,7 +325,8 @@ def test_an_error_after_a_swallowed_ctrl_c_is_reported_as_the_interruption(monke
     finally:
         signal.signal(signal.SIGINT, outer)
     err = capsys.readouterr().err
-    assert "hebbvision-train: interrupted (RuntimeError after the Ctrl-C)" in err and "Traceback" not in err
+    expected = "hebbvision-train: interrupted (RuntimeError after the Ctrl-C: hebbvision-worker: worker 0"
+    assert expected in err and "Traceback" not in err
 
 
 def test_a_second_ctrl_c_waits_for_the_checkpoint_and_summary(tmp_path, monkeypatch, request):

@@ -65,7 +65,8 @@ def run_program(prog: str, module: str, argv: list[str] | None) -> int:
             # an error after a Ctrl-C is the Ctrl-C's: a library swallowed the KeyboardInterrupt (trimesh
             # catches BaseException around lazy imports) and a renderer worker the same Ctrl-C stopped was
             # found dead later (CI: exit 1 instead of 130 for a Ctrl-C during the set-up)
-            print(f"\n{prog}: interrupted ({type(err).__name__} after the Ctrl-C)", file=sys.stderr)
+            # the error is still named: after a Ctrl-C the checkpoint may have failed to write (a full disk)
+            print(f"\n{prog}: interrupted ({type(err).__name__} after the Ctrl-C: {err})", file=sys.stderr)
             return 130
         if debug or not isinstance(err, (*handled, OSError)):
             raise
