@@ -7,7 +7,9 @@ Forest world, the 1,398-ommatidia eye, B = 256 random free poses, K = 1 and K = 
   N = the processes `embree-mp` renders on (its workers + the calling process). What this machine
   allows N processes; below N x one core wherever cores share caches, memory or a hypervisor's time.
 - renderer_embree: the one-core fused renderer (rays from poses, cast, mipmapped shading, acceptance
-  reduction, nearness), counted as the rays it casts.
+  reduction, nearness), counted as the rays it casts. It casts through Embree's C API itself
+  (``render.embree_native``: each ray made and cast in one numba loop, only the hit fields it shades
+  read back), not through embreex's ``run``: the same library, scene and ``rtcIntersect1``, ~4 % faster.
 - renderer_embree_mp: the same with `embree-mp` (worker processes, all cores).
 Ratios: to one raw core (`*_over_raw`) and, for embree-mp, to the N-process limit (`*_over_limit`,
 its parallel efficiency), each of the best rates; `*_paired_*`: the median over rounds of the same ratio

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 RENDER = Path(__file__).resolve().parents[1] / "hebbvision" / "render"
-LOWER = ["raycast", "pool", "embree_backend", "warp_backend"]  # casters and the pool
+LOWER = ["raycast", "pool", "embree_backend", "embree_native", "warp_backend"]  # casters and the pool
 UPPER = {"views", "shade_kernel", "shader", "fused", "renderer", "base"}  # shading, views, renderers
 
 

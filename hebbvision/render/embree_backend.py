@@ -92,11 +92,33 @@ def hits_from_numpy(t: np.ndarray, face: np.ndarray, bary: np.ndarray, device: t
     )
 
 
-def scene_state(vertices: np.ndarray, faces: np.ndarray, robust: bool = False, inherited=None) -> dict:
-    """A pool worker's state (``WorkerPool`` setup): ``{"scene": a committed EmbreeScene}``, the
-    parent's own ``inherited`` through fork if given (its BVH pages stay shared copy-on-write: casting
-    only reads them), else one built here from the mesh."""
-    return {"scene": inherited if inherited is not None else build_scene(vertices, faces, robust=robust)}
+def scene_state(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    robust: bool = False,
+    inherited=None,
+    native: bool = False,
+    inherited_native=None,
+) -> dict:
+    """A pool worker's state (``WorkerPool`` setup): ``{"scene": a committed EmbreeScene, "native":
+    a NativeScene or None}``, the parent's own ``inherited`` / ``inherited_native`` through fork if
+    given (their BVH pages stay shared copy-on-write: casting only reads them), else built here from
+    the mesh (the native one only if ``native``: the fused renderer's cast)."""
+    scene = inherited if inherited is not None else build_scene(vertices, faces, robust=robust)
+    if inherited_native is None and native:
+        inherited_native = native_scene_or_none(vertices, faces, robust)
+    return {"scene": scene, "native": inherited_native}
+
+
+def native_scene_or_none(vertices: np.ndarray, faces: np.ndarray, robust: bool = False):
+    """A ``NativeScene`` of the mesh, or None where no Embree library loads through ctypes (the fused
+    renderer then casts through embreex: the same hits, ~5 % slower)."""
+    from .embree_native import EmbreeNotFound, NativeScene
+
+    try:
+        return NativeScene(vertices, faces, robust=robust)
+    except EmbreeNotFound:
+        return None
 
 
 class EmbreeRayCaster(RayCasterBase):
@@ -113,6 +135,13 @@ class EmbreeRayCaster(RayCasterBase):
         self.chunk_rays = chunk_rays
         self.scene = build_scene(vertices, faces, robust=robust)
         """The committed `embreex.rtcore_scene.EmbreeScene`, for callers that cast numpy rays directly."""
+        self._mesh, self._robust, self._native = (vertices, faces), robust, None
+
+    def native_scene(self):
+        """The same mesh as a ``NativeScene`` (built on first use), or None where none loads."""
+        if self._native is None:
+            self._native = native_scene_or_none(*self._mesh, self._robust) or False
+        return self._native or None
 
     def _cast_flat(self, origins: torch.Tensor, directions: torch.Tensor) -> Hits:
         # .numpy() of a contiguous float32 CPU tensor is a view, so the only copies are Embree's own
@@ -215,6 +244,11 @@ class ParallelEmbreeRayCaster(RayCasterBase):
         self._pool: WorkerPool | None = None
         self._finalizer: weakref.finalize | None = None
 
+    def native_scene(self):
+        """The parent's ``NativeScene`` (see ``EmbreeRayCaster.native_scene``); each worker's state
+        holds its own as ``"native"``."""
+        return self._local.native_scene()
+
     def pool_for(self, n_rays: int) -> WorkerPool | None:
         """The running worker pool (started now if need be) when a call of ``n_rays`` is worth sharing,
         else None: no workers, or too few rays."""
@@ -226,7 +260,12 @@ class ParallelEmbreeRayCaster(RayCasterBase):
                 scene_state,
                 self._mesh,
                 self.num_workers,
-                options={"robust": self.robust, "inherited": self.scene if self.share_scene else None},
+                options={
+                    "robust": self.robust,
+                    "inherited": self.scene if self.share_scene else None,
+                    "native": True,
+                    "inherited_native": self._local.native_scene() if self.share_scene else None,
+                },
                 start_method=self.start_method,
                 timeout=self.timeout,
                 name="hebbvision-embree-worker",

@@ -1,8 +1,10 @@
 """The fused renderer's kernels: whole views of bodies from poses (B, 12) -> y, distance, mu (B, n).
 
 One process renders a chunk of bodies (``render_bodies``) through an Embree scene: it makes that
-chunk's world rays, casts them, shades every hit and reduces each ommatidium's K sub-rays with their
-weights, all in cache-sized pieces with numba loops, and writes only the finished views. The eye's
+chunk's world rays and casts them (``_cast_bodies``: both at once, through Embree's C API on a
+``NativeScene``; or through embreex where that library does not load), shades every hit and reduces
+each ommatidium's K sub-rays with their weights, all in cache-sized pieces with numba loops, and writes
+only the finished views. The eye's
 body-frame geometry and the shading tables travel as one ``EyeRays``. ``fused.FusedEyeRenderer``
 spreads the chunks over processes.
 
@@ -19,6 +21,8 @@ import numpy as np
 from numba import types
 from numba.extending import intrinsic
 
+from . import embree_native as rh
+from .embree_native import NativeScene, intersect1, rayhit_buffer
 from .shade_kernel import _U, ShadingTables
 from .shade_kernel import shade_reduce as _shade
 
@@ -105,6 +109,20 @@ def _dot3(r0, r1, r2, x, y, z):
     return _fma(r2, z, _fma(r1, y, r0 * x))
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _pose(poses, b):
+    """Row b of (B, 12) poses -> (the 9 entries of R, row-major), px, py, pz."""
+    p = poses[_U(b)]
+    return (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8]), p[9], p[10], p[11]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _rotate(rot, x, y, z):
+    """R (9 entries, row-major) times the body-frame direction (x, y, z), with torch's rounding."""
+    return (_dot3(rot[0], rot[1], rot[2], x, y, z), _dot3(rot[3], rot[4], rot[5], x, y, z),
+            _dot3(rot[6], rot[7], rot[8], x, y, z))  # fmt: skip
+
+
 @numba.njit(cache=True, nogil=True)
 def _world_rays(poses, b0, b1, body_dirs, origins, dirs):
     """Rays of bodies [b0, b1) along the (m, 3) body-frame directions -> origins, dirs ((b1-b0)·m, 3).
@@ -112,16 +130,41 @@ def _world_rays(poses, b0, b1, body_dirs, origins, dirs):
     m = body_dirs.shape[0]
     r = _U(0)
     for b in range(b0, b1):
-        p = poses[_U(b)]
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8]
-        px, py, pz = p[9], p[10], p[11]
+        rot, px, py, pz = _pose(poses, b)
         for jj in range(m):
             j = _U(jj)
-            x, y, z = body_dirs[j, 0], body_dirs[j, 1], body_dirs[j, 2]
-            dirs[r, 0] = _dot3(r00, r01, r02, x, y, z)
-            dirs[r, 1] = _dot3(r10, r11, r12, x, y, z)
-            dirs[r, 2] = _dot3(r20, r21, r22, x, y, z)
+            x, y, z = _rotate(rot, body_dirs[j, 0], body_dirs[j, 1], body_dirs[j, 2])
+            dirs[r, 0], dirs[r, 1], dirs[r, 2] = x, y, z
             origins[r, 0], origins[r, 1], origins[r, 2] = px, py, pz
+            r += _U(1)
+
+
+@numba.njit(cache=True, nogil=True)
+def _cast_bodies(fn, scene, rayhit, poses, b0, b1, body_dirs, prim, tfar, u, v, dirs):
+    """Cast the rays of bodies [b0, b1) along the (m, 3) body-frame ``body_dirs`` (body-major, rays made
+    as ``_world_rays`` makes them) through a ``NativeScene`` (``fn``, ``scene``: its ``intersect1`` and
+    ``handle``; ``rayhit``: ``rayhit_buffer()``) -> prim (r,) int32 (-1 miss), tfar, u, v (r,) and
+    dirs (r, 3) float32 world directions, r = (b1 - b0)·m. Each ray as embreex's ``run`` sets it up."""
+    words = rayhit.view(np.uint32)
+    address = _U(rayhit.ctypes.data)
+    m = body_dirs.shape[0]
+    r = _U(0)
+    for b in range(b0, b1):
+        rot, px, py, pz = _pose(poses, b)
+        for jj in range(m):
+            j = _U(jj)
+            dx, dy, dz = _rotate(rot, body_dirs[j, 0], body_dirs[j, 1], body_dirs[j, 2])
+            rayhit[0], rayhit[1], rayhit[2], rayhit[3] = px, py, pz, np.float32(0.0)
+            rayhit[4], rayhit[5], rayhit[6], rayhit[7] = dx, dy, dz, np.float32(0.0)
+            rayhit[rh.RH_TFAR] = np.float32(1e37)
+            words[rh.RH_MASK], words[rh.RH_ID], words[rh.RH_FLAGS] = rh.INVALID_ID, 0, 0
+            for word in (rh.RH_PRIM, rh.RH_GEOM, rh.RH_INST):
+                words[word] = rh.INVALID_ID
+            intersect1(fn, scene, address)
+            face = words[rh.RH_PRIM]
+            prim[r] = -1 if face == rh.INVALID_ID else np.int32(face)
+            tfar[r], u[r], v[r] = rayhit[rh.RH_TFAR], rayhit[rh.RH_U], rayhit[rh.RH_V]
+            dirs[r, 0], dirs[r, 1], dirs[r, 2] = dx, dy, dz
             r += _U(1)
 
 
@@ -145,15 +188,28 @@ def _axis_hits(prim, tfar, b0, stride, offset, distance, mu):
 
 
 class Scratch:
-    """One process's reusable ray arrays for chunks of up to ``rays`` rays, grown on demand."""
+    """One process's reusable arrays for chunks of up to ``count`` rays, grown on demand: the rays
+    (``rays``) for embreex, the hits and world directions (``hits``) for a ``NativeScene``."""
 
     def __init__(self):
         self.origins = self.dirs = np.empty((0, 3), np.float32)
+        floats = {k: np.empty(0, np.float32) for k in ("tfar", "u", "v")}
+        self._hits = {"primID": np.empty(0, np.int32), **floats}
+        self._hit_dirs = np.empty((0, 3), np.float32)
+        self.rayhit = rayhit_buffer()
 
     def rays(self, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """(count, 3) origins and directions."""
         if count > len(self.dirs):
             self.origins, self.dirs = np.empty((count, 3), np.float32), np.empty((count, 3), np.float32)
         return self.origins[:count], self.dirs[:count]
+
+    def hits(self, count: int) -> tuple[dict, np.ndarray]:
+        """embreex-style hits {"primID", "tfar", "u", "v"} (count,) and (count, 3) directions."""
+        if count > len(self._hits["tfar"]):
+            self._hits = {k: np.empty(count, a.dtype) for k, a in self._hits.items()}
+            self._hit_dirs = np.empty((count, 3), np.float32)
+        return {k: a[:count] for k, a in self._hits.items()}, self._hit_dirs[:count]
 
 
 def shade_reduce(eye: EyeRays, hits: dict, dirs: np.ndarray, b0: int, y: np.ndarray, stride: int = 0) -> None:
@@ -194,16 +250,24 @@ def render_bodies(
     nearness: bool,
     scratch: Scratch,
 ) -> None:
-    """Render bodies [b0, b1) of ``poses`` (B, 12) through the Embree ``scene`` into rows of ``out``.
+    """Render bodies [b0, b1) of ``poses`` (B, 12) through the Embree ``scene`` (a ``NativeScene``, or
+    embreex's ``EmbreeScene``: the same hits, the native cast ~5 % faster) into rows of ``out``.
 
     ``nearness``: also cast the axis ray of each ommatidium for distance and mu when K > 1 (K = 1
     reuses the sub-ray hits); without it they are NaN there."""
     k = eye.subrays
     axes = k > 1 and nearness  # each ommatidium's K sub-rays, then its axis, in one cast
     stride = k + 1 if axes else k
-    origins, dirs = scratch.rays((b1 - b0) * eye.n * stride)
-    _world_rays(poses, b0, b1, (eye.with_axes if axes else eye.directions).reshape(-1, 3), origins, dirs)
-    hits = scene.run(origins, dirs, output=1)
+    body_dirs = (eye.with_axes if axes else eye.directions).reshape(-1, 3)
+    count = (b1 - b0) * eye.n * stride
+    if isinstance(scene, NativeScene):
+        hits, dirs = scratch.hits(count)
+        _cast_bodies(scene.intersect1, scene.handle, scratch.rayhit, poses, b0, b1, body_dirs,
+                     hits["primID"], hits["tfar"], hits["u"], hits["v"], dirs)  # fmt: skip
+    else:
+        origins, dirs = scratch.rays(count)
+        _world_rays(poses, b0, b1, body_dirs, origins, dirs)
+        hits = scene.run(origins, dirs, output=1)
     shade_reduce(eye, hits, dirs, b0, out.y, stride)
     if k == 1 or axes:
         _axis_hits(hits["primID"], hits["tfar"], b0, stride, stride - 1, out.distance, out.mu)
