@@ -1,81 +1,51 @@
 """Embree's ray packets against the single rays the renderer casts, on the same rays; one JSON line.
 
-Why this exists (issue 18): the renderer casts one ray at a time (embreex's ``scene.run``, Embree's
-``rtcIntersect1`` in a loop). Embree also traces packets of 4, 8 or 16 rays together (``rtcIntersectN``),
+Why this exists (issue 18): the renderer casts one ray at a time (Embree's ``rtcIntersect1`` in a
+loop, ``render.embree_native``). Embree also traces packets of 4, 8 or 16 rays together (``rtcIntersectN``),
 much faster for coherent camera rays. An eye's rays are not a camera's: neighbouring ommatidia are
 ~5 degrees apart, so a packet of 16 spans ~20 degrees and its rays part ways in the BVH. This measures
 whether packets would pay here: the forest, the fly's eye, B = 256 random free poses, K = 1, the
 renderer's ray order (body-major, then the eye map's order), packets of consecutive rays.
 
 Embree 4's C API is called through ctypes on the library the embreex wheel ships, from a numba loop
-(the ray structs filled and read in native code); the scene is built with Embree's defaults, as embreex
-builds it. ``packet1`` is the same loop one ray at a time (``rtcIntersect1``): what embreex does, without
-its Python-level wrapper and output dict. Every contender must return the same hits as embreex (checked:
-face, distance, barycentrics, bit for bit). Rates are the best of ROUNDS, the contenders interleaved.
+(the ray structs filled and read in native code); the scene is the renderer's ``NativeScene``, built
+with Embree's defaults, as embreex builds it. ``packet1`` is the same loop one ray at a time
+(``rtcIntersect1``): what embreex does, without its Python-level wrapper and output dict. Every
+contender must return the same hits as embreex (checked: face, distance, barycentrics, bit for bit).
+Rates are the best of ROUNDS, the contenders interleaved.
 """
 
 from __future__ import annotations
 
 import ctypes
-import glob
 import json
 import os
 import time
 
-import embreex
 import numba
 import numpy as np
 from render import forest_poses, raw_rays
 
 from hebbvision.render.embree_backend import build_scene
+from hebbvision.render.embree_native import NativeScene, embree_library
 from hebbvision.render.renderer import make_renderer
 
 ROUNDS = 6
 WIDTHS = (1, 4, 8, 16)  # rays per rtcIntersectN call
-_VP, _SIZE = ctypes.c_void_p, ctypes.c_size_t
+_VP = ctypes.c_void_p
 _INVALID = np.uint32(0xFFFFFFFF)
 _INF = np.float32(np.inf)
 
 
-def embree_library() -> ctypes.CDLL:
-    """The Embree 4 shared library inside the embreex wheel, its functions' signatures declared."""
-    libs = os.path.join(os.path.dirname(embreex.__file__), "..", "embreex.libs", "libembree4*.so*")
-    lib = ctypes.CDLL(sorted(glob.glob(libs))[0])
-    signatures = {
-        "rtcNewDevice": ([ctypes.c_char_p], _VP),
-        "rtcNewScene": ([_VP], _VP),
-        "rtcNewGeometry": ([_VP, ctypes.c_int], _VP),
-        "rtcSetSharedGeometryBuffer": (
-            [_VP, ctypes.c_int, ctypes.c_uint, ctypes.c_int, _VP] + [_SIZE] * 3,
-            None,
-        ),
-        "rtcCommitGeometry": ([_VP], None),
-        "rtcAttachGeometry": ([_VP, _VP], ctypes.c_uint),
-        "rtcReleaseGeometry": ([_VP], None),
-        "rtcCommitScene": ([_VP], None),
-        "rtcIntersect1": ([_VP, _VP, _VP], None),
-        **{f"rtcIntersect{w}": ([_VP, _VP, _VP, _VP], None) for w in WIDTHS[1:]},
-    }
-    for name, (args, result) in signatures.items():
-        fn = getattr(lib, name)
-        fn.argtypes, fn.restype = args, result
-    return lib
-
-
-def packet_scene(lib, vertices: np.ndarray, faces: np.ndarray):
-    """A committed Embree scene of one triangle mesh -> (scene handle, the buffers it shares)."""
-    device = lib.rtcNewDevice(None)
-    scene, geometry = lib.rtcNewScene(device), lib.rtcNewGeometry(device, 0)  # RTC_GEOMETRY_TYPE_TRIANGLE
-    v = np.zeros((len(vertices) + 1, 4), np.float32)  # 16-byte vertices, one spare: Embree reads past the end
-    v[:-1, :3] = vertices
-    f = np.ascontiguousarray(faces, np.uint32)
-    lib.rtcSetSharedGeometryBuffer(geometry, 1, 0, 0x9003, v.ctypes.data, 0, 16, len(vertices))  # FLOAT3
-    lib.rtcSetSharedGeometryBuffer(geometry, 0, 0, 0x5003, f.ctypes.data, 0, 12, len(f))  # index, UINT3
-    lib.rtcCommitGeometry(geometry)
-    lib.rtcAttachGeometry(scene, geometry)
-    lib.rtcReleaseGeometry(geometry)
-    lib.rtcCommitScene(scene)
-    return scene, (v, f)
+def packet_functions() -> dict:
+    """rtcIntersect1/4/8/16 of the package's Embree library (``render.embree_native``), prototyped."""
+    lib = embree_library()
+    functions = {}
+    for width in WIDTHS:
+        fn = getattr(lib, f"rtcIntersect{width}")
+        fn.argtypes, fn.restype = [_VP] * (3 if width == 1 else 4), None
+        functions[width] = fn
+    return functions
 
 
 def packet_caster(width: int, intersect):
@@ -134,13 +104,14 @@ def main() -> None:
     n = len(origins)
     reference = build_scene(world.vertices, world.faces)
     ref = reference.run(origins, dirs, output=1)
-    lib = embree_library()
-    scene, _keep = packet_scene(lib, world.vertices, world.faces)
+    functions = packet_functions()
+    native = NativeScene(world.vertices, world.faces)
+    scene = native.handle
     valid = aligned(64).view(np.int32)
     contenders = {"single (embreex)": lambda: reference.run(origins, dirs, output=1)}
     same = {}
     for width in WIDTHS:
-        cast = packet_caster(width, getattr(lib, f"rtcIntersect{width}"))
+        cast = packet_caster(width, functions[width])
         packet = aligned(width * 4 * 32)
         out = (np.empty(n, np.int32), *(np.empty(n, np.float32) for _ in range(3)))
         call = (lambda c, p, o: lambda: c(scene, origins, dirs, *o, p, valid))(cast, packet, out)
