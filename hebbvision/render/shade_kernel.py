@@ -21,6 +21,10 @@ Speed notes (``benchmarks/shade_kernel.py`` measures them):
 - The mip level uses ``fast_log2``, which the torch shader computes identically.
 - Array indices are unsigned (``_U``): numba wraps negative signed indices around, three
   instructions per access, ~10 % of the kernel.
+- The face row of the hit ``PREFETCH`` rays ahead is prefetched (``_prefetch``): at K = 1 neighbouring
+  rays are ~5 degrees apart and hit different faces, so nearly every row read missed the core's L2
+  (the 60k-face forest's rows are 3.8 MB, and the cast between chunks evicts them); in the renderer the
+  prefetch raised one core from 0.85x to 0.90x raw Embree at K = 1 (``benchmarks/render.py``).
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 from numba import types
+from numba.core import cgutils
 from numba.extending import intrinsic
 
 __all__ = ["ShadingTables", "fast_log2", "kernel_rows", "quad_atlas", "shade_hits", "shade_reduce"]
@@ -108,7 +113,25 @@ def _float(typingctx, i):
 
 _F0, _F1, _FHALF, _FMINCOS, _FMAXT = (np.float32(x) for x in (0.0, 1.0, 0.5, 0.1, 1e6))
 _U = np.uintp  # array indices as unsigned ints: numba then skips the negative-index wraparound (-10 %)
+PREFETCH = 8  # rays ahead whose face row is prefetched: 4-16 measured alike, 32 too far
 _LOG2_C = np.float32(0.3466)  # fast_log2's mantissa curvature: the minimax choice (see there)
+
+
+@intrinsic
+def _prefetch(typingctx, address):
+    """Hint the CPU to bring the cache line at ``address`` (an integer) into all cache levels for
+    reading (LLVM's llvm.prefetch; no effect on results)."""
+
+    def codegen(context, builder, signature, args):
+        from llvmlite import ir
+
+        byte_ptr, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [byte_ptr, i32, i32, i32])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch.p0i8")
+        builder.call(fn, [builder.inttoptr(args[0], byte_ptr), i32(0), i32(3), i32(1)])  # read, keep, data
+        return context.get_dummy_value()
+
+    return types.void(types.uintp), codegen
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True, inline="always")
@@ -151,6 +174,7 @@ def shade_reduce(
     and footprint (n,) radians, read only if ``mipmap``; rows (F, 16) ``kernel_rows``; quad (AH·AW, 4)
     ``quad_atlas`` of an atlas ``stride`` (AW) texels wide; rects (T·L, 4); weights (n, K); out (G, n)."""
     n, k_sub = weights.shape
+    rows_at, last = _U(rows.ctypes.data), _U(prim.shape[0] - 1)
     for g in range(prim.shape[0] // (n * group)):
         for i in range(n):
             iu = _U(i)
@@ -158,6 +182,9 @@ def shade_reduce(
             acc = _F0
             r = _U((g * n + i) * group)
             for k in range(k_sub):
+                ahead = prim[min(r + _U(PREFETCH), last)]
+                if ahead >= 0:
+                    _prefetch(rows_at + _U(ahead) * _U(4 * ROW))
                 face = prim[r]
                 lum = sky
                 if face >= 0:
