@@ -88,3 +88,24 @@ def test_bad_meshes_and_pickling_are_refused_with_the_reason(world):
     scene = NativeScene(world.vertices[:3], np.array([[0, 1, 2]]))
     with pytest.raises(TypeError, match="does not pickle"):
         pickle.dumps(scene)
+
+
+def test_plain_casts_through_the_native_scene_equal_embreex_and_build_no_second_scene(world, poses):
+    body = np.random.default_rng(1).normal(size=(300, 3)).astype(np.float32)
+    body /= np.linalg.norm(body, axis=1, keepdims=True)
+    n = len(poses) * len(body)
+    origins, dirs = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
+    views._world_rays(poses, 0, len(poses), body, origins, dirs)
+    outs = []
+    for scene in (NativeScene(world.vertices, world.faces), build_scene(world.vertices, world.faces)):
+        t, face, bary = np.empty(n, np.float32), np.empty(n, np.int64), np.empty((n, 2), np.float32)
+        embree_backend.cast_into(scene, origins, dirs, t, face, bary)
+        outs.append((t, face, bary))
+    for native, ref in zip(*outs, strict=True):
+        np.testing.assert_array_equal(native, ref)  # misses too: t = inf, face = -1, bary = 0
+    assert np.isinf(outs[0][0]).any() and (outs[0][1] >= 0).any()
+    caster = embree_backend.EmbreeRayCaster(world.vertices, world.faces)
+    assert caster.state["scene"] is None  # one BVH per process: embreex's is built only when asked for
+    hits = caster.cast(torch.from_numpy(origins), torch.from_numpy(dirs))
+    np.testing.assert_array_equal(hits.face.numpy(), outs[1][1])
+    assert caster.scene is not None and caster.state["scene"] is caster.scene

@@ -1,14 +1,17 @@
-"""Intel Embree through `embreex`: the CPU ray casters, `embree` (one core) and `embree-mp` (all cores).
+"""Intel Embree: the CPU ray casters, `embree` (one core) and `embree-mp` (all cores).
 
-embreex takes float32 (R, 3) numpy rays and returns, with `output=1`, per-ray `primID` (−1 on a miss),
-`tfar` (the ray parameter, 1e37 on a miss) and Embree's (u, v). The numpy↔torch conversion and the
-miss clean-up live in `write_hits`, which both casters use, so they agree bit for bit.
+Each process casts through a ``NativeScene`` (Embree's C API on the library embreex ships,
+``embree_native``) where one loads, else through `embreex`, which takes float32 (R, 3) numpy rays and
+returns, with `output=1`, per-ray `primID` (−1 on a miss), `tfar` (1e37 on a miss) and Embree's (u, v):
+the same hits either way. `cast_into` writes them as t (+inf miss), face (−1), bary (0), whichever the
+scene, so the casters agree bit for bit.
 
-`embree-mp` runs a `pool.WorkerPool` of processes, each with its own `EmbreeScene` (its state's
-``"scene"``) built once from a shared-memory copy of the mesh. Per cast the parent writes the rays into
-one shared block, every process (the parent too) pulls fixed-size chunks off the job's counter until
-none are left and writes finished hits straight into the same block: the same `cast_into` on the same
-scene data, ray by ray. The pool is also what the fused renderer (``fused.py``) runs its view jobs on.
+`embree-mp` runs a `pool.WorkerPool` of processes, each with its own scenes (its ``scene_state``),
+inherited from the parent through fork or built once from a shared-memory copy of the mesh. Per cast the
+parent writes the rays into one shared block, every process (the parent too) pulls fixed-size chunks off
+the job's counter until none are left and writes finished hits straight into the same block: the same
+`cast_into` on the same scene data, ray by ray. The pool is also what the fused renderer (``fused.py``)
+runs its view jobs on.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import weakref
 import numpy as np
 import torch
 
+from .embree_native import EmbreeNotFound, NativeScene, cast_rays, rayhit_buffer
 from .pool import WorkerPool, next_chunk
 from .raycast import Hits, RayCaster, RayCasterBase, register_raycaster
 
@@ -28,7 +32,9 @@ __all__ = [
     "ParallelEmbreeRayCaster",
     "build_scene",
     "cast_into",
+    "embreex_scene",
     "hits_from_numpy",
+    "state_scene",
     "write_hits",
 ]
 
@@ -81,8 +87,13 @@ def cast_into(
     face_out: np.ndarray,
     bary_out: np.ndarray,
 ) -> None:
-    """(r, 3), (r, 3) float32 C-contiguous rays through `scene` → the (r,) output slices, in place."""
-    write_hits(scene.run(origins, directions, output=1), t_out, face_out, bary_out)
+    """(r, 3), (r, 3) float32 C-contiguous rays through `scene` (a ``NativeScene``, or embreex's
+    ``EmbreeScene``: the same hits) → the (r,) output slices, in place."""
+    if isinstance(scene, NativeScene):
+        fn, handle = scene.intersect1, scene.handle
+        cast_rays(fn, handle, rayhit_buffer(), origins, directions, t_out, face_out, bary_out)
+    else:
+        write_hits(scene.run(origins, directions, output=1), t_out, face_out, bary_out)
 
 
 def hits_from_numpy(t: np.ndarray, face: np.ndarray, bary: np.ndarray, device: torch.device) -> Hits:
@@ -97,24 +108,36 @@ def scene_state(
     faces: np.ndarray,
     robust: bool = False,
     inherited=None,
-    native: bool = False,
     inherited_native=None,
 ) -> dict:
-    """A pool worker's state (``WorkerPool`` setup): ``{"scene": a committed EmbreeScene, "native":
-    a NativeScene or None}``, the parent's own ``inherited`` / ``inherited_native`` through fork if
-    given (their BVH pages stay shared copy-on-write: casting only reads them), else built here from
-    the mesh (the native one only if ``native``: the fused renderer's cast)."""
-    scene = inherited if inherited is not None else build_scene(vertices, faces, robust=robust)
-    if inherited_native is None and native:
-        inherited_native = native_scene_or_none(vertices, faces, robust)
-    return {"scene": scene, "native": inherited_native}
+    """A pool worker's state (``WorkerPool`` setup): ``{"native": a NativeScene or None, "scene": an
+    embreex EmbreeScene or None, "mesh"}``, the parent's own ``inherited_native`` / ``inherited`` through
+    fork if given (their BVH pages stay shared copy-on-write: casting only reads them), else a
+    NativeScene built here from the mesh; the embreex scene only where no NativeScene loads, and then
+    on first use (``state_scene``)."""
+    native = inherited_native
+    if native is None:
+        native = native_scene_or_none(vertices, faces, robust)
+    return {"native": native, "scene": inherited, "mesh": (vertices, faces, robust)}
 
 
-def native_scene_or_none(vertices: np.ndarray, faces: np.ndarray, robust: bool = False):
-    """A ``NativeScene`` of the mesh, or None where no Embree library loads through ctypes (the fused
-    renderer then casts through embreex: the same hits, ~5 % slower)."""
-    from .embree_native import EmbreeNotFound, NativeScene
+def state_scene(state: dict):
+    """The scene a pool job (or a caster's own share) casts through: the ``scene_state``'s
+    ``NativeScene``, else its embreex scene (``embreex_scene``)."""
+    return state["native"] if state.get("native") is not None else embreex_scene(state)
 
+
+def embreex_scene(state: dict):
+    """The ``scene_state``'s embreex ``EmbreeScene``, built from its mesh on first use."""
+    if state.get("scene") is None:
+        vertices, faces, robust = state["mesh"]
+        state["scene"] = build_scene(vertices, faces, robust=robust)
+    return state["scene"]
+
+
+def native_scene_or_none(vertices: np.ndarray, faces: np.ndarray, robust: bool = False) -> NativeScene | None:
+    """A ``NativeScene`` of the mesh, or None where no Embree 4 library loads through ctypes (the casters
+    then cast through embreex: the same hits, ~5 % slower)."""
     try:
         return NativeScene(vertices, faces, robust=robust)
     except EmbreeNotFound:
@@ -124,24 +147,32 @@ def native_scene_or_none(vertices: np.ndarray, faces: np.ndarray, robust: bool =
 class EmbreeRayCaster(RayCasterBase):
     """(R, 3) rays → `Hits` on one CPU core; CUDA rays round-trip through host memory.
 
-    Rays go to Embree `chunk_rays` at a time: embreex allocates its own output arrays on every call, and
-    at cache-sized chunks those (and the clean-up's temporaries) are recycled memory, not fresh pages;
-    one 2.5M-ray call spends ~15 % over raw `scene.run` on page faults and memory traffic, chunks ~2 %.
+    Casts through a ``NativeScene`` (Embree's C API, ``embree_native``) where one loads, else through
+    embreex, whose scene (``scene``) is then built; either way the same hits. Rays go to Embree
+    `chunk_rays` at a time: embreex allocates its own output arrays on every call, and at cache-sized
+    chunks those (and the clean-up's temporaries) are recycled memory, not fresh pages; one 2.5M-ray call
+    spends ~15 % over raw `scene.run` on page faults and memory traffic, chunks ~2 %.
     """
 
     def __init__(
         self, vertices: np.ndarray, faces: np.ndarray, *, robust: bool = False, chunk_rays: int = 32768
     ):
         self.chunk_rays = chunk_rays
-        self.scene = build_scene(vertices, faces, robust=robust)
-        """The committed `embreex.rtcore_scene.EmbreeScene`, for callers that cast numpy rays directly."""
-        self._mesh, self._robust, self._native = (vertices, faces), robust, None
+        # one scene per process normally: the native one; embreex's is built only where that is missing
+        # or a caller asks for it (``scene``)
+        self.state = scene_state(vertices, faces, robust)
+        """This process's ``scene_state``, the same as a pool worker's."""
+        state_scene(self.state)  # commits now, so a degenerate mesh fails here, not in the first frame
 
-    def native_scene(self):
-        """The same mesh as a ``NativeScene`` (built on first use), or None where none loads."""
-        if self._native is None:
-            self._native = native_scene_or_none(*self._mesh, self._robust) or False
-        return self._native or None
+    @property
+    def scene(self):
+        """The committed `embreex.rtcore_scene.EmbreeScene` of the mesh (built on first use), for callers
+        that cast numpy rays through embreex directly."""
+        return embreex_scene(self.state)
+
+    def native_scene(self) -> NativeScene | None:
+        """The mesh as a ``NativeScene``, or None where no Embree 4 library loads."""
+        return self.state["native"]
 
     def _cast_flat(self, origins: torch.Tensor, directions: torch.Tensor) -> Hits:
         # .numpy() of a contiguous float32 CPU tensor is a view, so the only copies are Embree's own
@@ -151,7 +182,7 @@ class EmbreeRayCaster(RayCasterBase):
         t, face, bary = np.empty(n, np.float32), np.empty(n, np.int64), np.empty((n, 2), np.float32)
         for lo in range(0, n, self.chunk_rays):
             s = slice(lo, lo + self.chunk_rays)
-            cast_into(self.scene, o[s], d[s], t[s], face[s], bary[s])
+            cast_into(state_scene(self.state), o[s], d[s], t[s], face[s], bary[s])
         return hits_from_numpy(t, face, bary, origins.device)
 
     def pool_for(self, n_rays: int) -> None:
@@ -189,7 +220,7 @@ def _ray_views(buf: memoryview, capacity: int) -> dict[str, np.ndarray]:
 def _cast_job(state: dict, buf: memoryview, counter, capacity: int, n_rays: int, chunk: int) -> int:
     """Pool job: cast chunks [k·chunk, (k+1)·chunk) of the shared ray block until the counter passes
     the end; returns the rays this process cast."""
-    views, scene, done = _ray_views(buf, capacity), state["scene"], 0
+    views, scene, done = _ray_views(buf, capacity), state_scene(state), 0
     while True:
         k = next_chunk(counter)
         lo, hi = k * chunk, min((k + 1) * chunk, n_rays)
@@ -239,12 +270,20 @@ class ParallelEmbreeRayCaster(RayCasterBase):
         self.share_scene = share_scene and start_method == "fork"
         self._mesh = {"vertices": vertices, "faces": faces}
         self._local = EmbreeRayCaster(vertices, faces, robust=robust)  # the parent's own share
-        self.scene = self._local.scene
-        """The parent's committed `EmbreeScene`; each worker's state holds its own as ``"scene"``."""
         self._pool: WorkerPool | None = None
         self._finalizer: weakref.finalize | None = None
 
-    def native_scene(self):
+    @property
+    def scene(self):
+        """The parent's embreex `EmbreeScene` (see ``EmbreeRayCaster.scene``)."""
+        return self._local.scene
+
+    @property
+    def state(self) -> dict:
+        """The parent's ``scene_state``, as each worker holds its own."""
+        return self._local.state
+
+    def native_scene(self) -> NativeScene | None:
         """The parent's ``NativeScene`` (see ``EmbreeRayCaster.native_scene``); each worker's state
         holds its own as ``"native"``."""
         return self._local.native_scene()
@@ -262,8 +301,7 @@ class ParallelEmbreeRayCaster(RayCasterBase):
                 self.num_workers,
                 options={
                     "robust": self.robust,
-                    "inherited": self.scene if self.share_scene else None,
-                    "native": True,
+                    "inherited": self._local.state["scene"] if self.share_scene else None,
                     "inherited_native": self._local.native_scene() if self.share_scene else None,
                 },
                 start_method=self.start_method,
@@ -286,7 +324,7 @@ class ParallelEmbreeRayCaster(RayCasterBase):
         # take the core the worker is about to need (measured: mp fell to 0.5× one core)
         views["origins"][:n] = origins.detach().cpu().numpy()
         views["directions"][:n] = directions.detach().cpu().numpy()
-        pool.run(_cast_job, "cast", capacity, n, self.chunk_rays, local={"scene": self.scene})
+        pool.run(_cast_job, "cast", capacity, n, self.chunk_rays, local=self._local.state)
         # copies, because the shared block is overwritten by the next cast
         t, face, bary = (torch.from_numpy(views[k][:n].copy()) for k in ("t", "face", "bary"))
         return Hits(t.to(dev), face.to(dev), bary.to(dev))

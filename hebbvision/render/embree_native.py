@@ -22,6 +22,7 @@ import functools
 import glob
 import os
 
+import numba
 import numpy as np
 from numba import types
 from numba.extending import intrinsic
@@ -29,7 +30,14 @@ from numba.extending import intrinsic
 __all__ = [
     "INVALID_ID",
     "RAYHIT_WORDS",
-    "EmbreeNotFound", "NativeScene", "embree_library", "intersect1", "rayhit_buffer"]
+    "EmbreeNotFound",
+    "NativeScene",
+    "cast_rays",
+    "embree_library",
+    "intersect1",
+    "rayhit_buffer",
+    "trace",
+]
 
 # Embree 4's enum values (rtcore_common.h, rtcore_scene.h, rtcore_geometry.h)
 _GEOMETRY_TRIANGLE, _BUFFER_INDEX, _BUFFER_VERTEX = 0, 0, 1
@@ -185,3 +193,38 @@ def intersect1(typingctx, fn, scene, rayhit):
         return context.get_dummy_value()
 
     return types.void(types.uintp, types.uintp, types.uintp), codegen
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def trace(fn, scene, address, rayhit, words, ox, oy, oz, dx, dy, dz):
+    """One ray from (ox, oy, oz) along (dx, dy, dz) through ``scene`` (``NativeScene.handle``; ``fn``: its
+    ``intersect1``), set up as embreex's ``run`` sets it (tnear 0, tfar 1e37, all masks), in the
+    ``rayhit_buffer`` at ``address`` (``rayhit`` float32 / ``words`` uint32 views of it) -> the face
+    (-1: miss); tfar, u and v are then ``rayhit[RH_TFAR]``, ``rayhit[RH_U]``, ``rayhit[RH_V]``."""
+    rayhit[0], rayhit[1], rayhit[2], rayhit[3] = ox, oy, oz, np.float32(0.0)
+    rayhit[4], rayhit[5], rayhit[6], rayhit[7] = dx, dy, dz, np.float32(0.0)
+    rayhit[RH_TFAR] = np.float32(1e37)
+    words[RH_MASK], words[RH_ID], words[RH_FLAGS] = INVALID_ID, 0, 0
+    for word in (RH_PRIM, RH_GEOM, RH_INST):
+        words[word] = INVALID_ID
+    intersect1(fn, scene, address)
+    face = words[RH_PRIM]
+    return -1 if face == INVALID_ID else np.int64(face)
+
+
+@numba.njit(cache=True, nogil=True)
+def cast_rays(fn, scene, rayhit, origins, dirs, t_out, face_out, bary_out):
+    """(R, 3) float32 origins and directions through a ``NativeScene`` -> t (R,) float32 (+inf miss),
+    face (R,) int64 (-1 miss), bary (R, 2) float32 (0 miss), in place: ``embree_backend.write_hits``'s
+    convention, from the same hits as embreex's ``run``."""
+    words = rayhit.view(np.uint32)
+    address = np.uintp(rayhit.ctypes.data)
+    for rr in range(origins.shape[0]):
+        r = np.uintp(rr)
+        face = trace(fn, scene, address, rayhit, words, origins[r, 0], origins[r, 1], origins[r, 2],
+                     dirs[r, 0], dirs[r, 1], dirs[r, 2])  # fmt: skip
+        face_out[r] = face
+        if face >= 0:
+            t_out[r], bary_out[r, 0], bary_out[r, 1] = rayhit[RH_TFAR], rayhit[RH_U], rayhit[RH_V]
+        else:
+            t_out[r], bary_out[r, 0], bary_out[r, 1] = np.inf, np.float32(0.0), np.float32(0.0)

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from .base import RendererBase, View
+from .embree_backend import state_scene
 from .pool import WorkerPool, next_chunk
 from .shader import LuminanceShader
 from .views import EyeRays, Scratch, ViewArrays, pose_rows, render_bodies, render_views
@@ -68,7 +69,7 @@ def _render_job(state: dict, buf: memoryview, counter, bodies: int, bounds: tupl
         if k >= last:
             return done
         lo, hi = bounds[k], bounds[k + 1]
-        render_bodies(state.get("native") or state["scene"], eye, poses, lo, hi, out, nearness, scratch)
+        render_bodies(state_scene(state), eye, poses, lo, hi, out, nearness, scratch)
         done += hi - lo
 
 
@@ -86,12 +87,7 @@ class FusedEyeRenderer(RendererBase):
             )
         self.eye_rays = self._make_eye_rays()
         # this process's own state for its share of a pool job, as each worker holds its own
-        self._local = {
-            "scene": self.caster.scene,
-            "native": self.caster.native_scene(),  # its cast, where it loads (else embreex's)
-            "eye": self.eye_rays,
-            "scratch": Scratch(),
-        }
+        self._local = {**self.caster.state, "eye": self.eye_rays, "scratch": Scratch()}
         self._eye_pool: WorkerPool | None = None  # the pool whose workers hold eye_rays
 
     def _make_eye_rays(self) -> EyeRays:
@@ -123,8 +119,7 @@ class FusedEyeRenderer(RendererBase):
         er, bodies = self.eye_rays, len(poses)
         pool = self.caster.pool_for(bodies * er.n * er.subrays)
         if pool is None:
-            scene = self._local["native"] or self._local["scene"]
-            return render_views(scene, er, poses, nearness, self._local["scratch"])
+            return render_views(state_scene(self._local), er, poses, nearness, self._local["scratch"])
         if self._eye_pool is not pool:  # a new pool (first call, or restarted after a failure)
             pool.put("eye", er)
             self._eye_pool = pool

@@ -22,7 +22,7 @@ from numba import types
 from numba.extending import intrinsic
 
 from . import embree_native as rh
-from .embree_native import NativeScene, intersect1, rayhit_buffer
+from .embree_native import NativeScene, rayhit_buffer, trace
 from .shade_kernel import _U, ShadingTables
 from .shade_kernel import shade_reduce as _shade
 
@@ -154,15 +154,7 @@ def _cast_bodies(fn, scene, rayhit, poses, b0, b1, body_dirs, prim, tfar, u, v, 
         for jj in range(m):
             j = _U(jj)
             dx, dy, dz = _rotate(rot, body_dirs[j, 0], body_dirs[j, 1], body_dirs[j, 2])
-            rayhit[0], rayhit[1], rayhit[2], rayhit[3] = px, py, pz, np.float32(0.0)
-            rayhit[4], rayhit[5], rayhit[6], rayhit[7] = dx, dy, dz, np.float32(0.0)
-            rayhit[rh.RH_TFAR] = np.float32(1e37)
-            words[rh.RH_MASK], words[rh.RH_ID], words[rh.RH_FLAGS] = rh.INVALID_ID, 0, 0
-            for word in (rh.RH_PRIM, rh.RH_GEOM, rh.RH_INST):
-                words[word] = rh.INVALID_ID
-            intersect1(fn, scene, address)
-            face = words[rh.RH_PRIM]
-            prim[r] = -1 if face == rh.INVALID_ID else np.int32(face)
+            prim[r] = trace(fn, scene, address, rayhit, words, px, py, pz, dx, dy, dz)
             tfar[r], u[r], v[r] = rayhit[rh.RH_TFAR], rayhit[rh.RH_U], rayhit[rh.RH_V]
             dirs[r, 0], dirs[r, 1], dirs[r, 2] = dx, dy, dz
             r += _U(1)
