@@ -11,8 +11,9 @@
 #   train        the laws of the verdicts: the perfect eye, jitter 3 deg, 10 % dead, the severe mirror, and
 #                the perfect eye with the adaptation stage
 #   verdicts     their evaluations on the faulty eyes
-#   seeds        the perfect eye's law learned with two more training seeds (run.seed 1, 2), evaluated on
-#                the same initial conditions: how much of a law's success is its training draw's
+#   seeds        the laws of the perfect eye and of 10 % dead ommatidia learned with two more training seeds
+#                (run.seed 1, 2), evaluated on the same initial conditions: how much of a law's success is
+#                its training draw's
 #   eval         the verdicts, then the lighting arms
 #   sweep-train, sweep-eval   the other fault levels of the figure
 #   table        the tables and the figure;  all (default): everything in this order
@@ -92,13 +93,16 @@ if [[ $stage == eval || $stage == verdicts || $stage == all ]]; then
 fi
 
 if [[ $stage == seeds || $stage == all ]]; then
-  # its own directory: the fault table of $runs/seeds is the perfect eye's, one row per training seed
-  checkpoints=()
-  for seed in "${seeds[@]}"; do
-    train "seeds/perfect-seed$seed" "[]" --run.seed "$seed"
-    checkpoints+=(--checkpoint "$runs/seeds/perfect-seed$seed/checkpoint.safetensors")
+  # its own directory: the fault table of $runs/seeds has one row per training seed, for the perfect eye
+  # and for 10 % dead ommatidia (the one fault whose law kept the perfect-eye law's spurious equilibrium)
+  for name in perfect dead10; do
+    checkpoints=()
+    for seed in "${seeds[@]}"; do
+      train "seeds/$name-seed$seed" "${faults[$name]}" --run.seed "$seed"
+      checkpoints+=(--checkpoint "$runs/seeds/$name-seed$seed/checkpoint.safetensors")
+    done
+    evaluate "seeds/eval-$name" "${faults[$name]}" "[checkpoint]" "${checkpoints[@]}"
   done
-  evaluate seeds/eval-perfect "[]" "[checkpoint]" "${checkpoints[@]}"
 fi
 
 if [[ $stage == eval || $stage == all ]]; then
