@@ -88,6 +88,7 @@ class Simulator:
         self.eye = eye if eye is not None else eye_from_config(cfg.eye)
         self.renderer = None
         self.world: World | None = None
+        self._parked: tuple[World, object] | None = None  # the previous world and its open renderer
         self.set_world(world if world is not None else world_from_config(cfg.world))
         self.body = RigidBody(
             BodyParams.from_config(cfg.dynamics, self.dtype, self.device),
@@ -110,20 +111,33 @@ class Simulator:
         """Body views cast so far by resets and steps (a held body's reused view is not counted)."""
 
     def set_world(self, world: World) -> None:
-        """Fly in ``world`` from now on (the renderer is rebuilt; call reset next). A no-op when it is the
-        world already flown in (the same object)."""
+        """Fly in ``world`` from now on (call reset next). A no-op when it is the world already flown in
+        (the same object). The previous world's renderer is kept open, not closed, and taken back when
+        that world comes again next: bootstrapping alternates the main world with the force episodes'
+        worlds, so this halves its renderer builds (BVH, shading tables, worker processes); any older
+        one is closed."""
         if world is self.world:
             return
+        previous = None if self.renderer is None else (self.world, self.renderer)
+        if self._parked is not None and self._parked[0] is world:
+            self.renderer, self._parked = self._parked[1], None
+        else:
+            if self._parked is not None:
+                self._parked[1].close()
+                self._parked = None
+            self.renderer = self._make_renderer(world)
+        self._parked = previous
+        self.world = world
+        self.state = None
+
+    def _make_renderer(self, world: World):
         cfg = self.cfg
-        if self.renderer is not None:
-            self.renderer.close()
         options = (
             {}
             if cfg.render.workers is None or cfg.render.backend != "embree-mp"
             else {"num_workers": cfg.render.workers}
         )
-        self.world = world
-        self.renderer = make_renderer(
+        return make_renderer(
             world,
             self.eye,
             cfg.optics.subrays,
@@ -134,7 +148,6 @@ class Simulator:
             mipmap=cfg.optics.mipmap,
             **options,
         )
-        self.state = None
 
     # ---- poses ---------------------------------------------------------------------------------
     def clear_of_surfaces(
@@ -345,7 +358,11 @@ class Simulator:
         return y, mu
 
     def close(self) -> None:
+        """Close the renderer and the previous world's kept one (their worker processes stop)."""
         self.renderer.close()
+        if self._parked is not None:
+            self._parked[1].close()
+            self._parked = None
 
     def __enter__(self):
         return self

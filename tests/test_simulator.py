@@ -143,3 +143,26 @@ def test_held_bodies_stay_put_and_are_not_cast_again(sim):
     # reset; steps 0-1 all; 2: 1, 3 at rest (all 4); 3: 0 at rest (0, 2); 4-5: 2 only; reset_bodies 1;
     # 6-7: 1 (released) and 2
     assert cast == [4, 4, 4, 4, 2, 1, 1, 1, 2, 2], cast
+
+
+def test_the_previous_world_keeps_its_renderer_and_older_ones_are_closed(monkeypatch):
+    from hebbvision.scenes import get_world
+
+    with Simulator(load_config("configs/smoke.yaml", SMALL)) as s:
+        main, a, b = s.world, get_world("random", seed=3), get_world("random", seed=4)
+        closed = []
+        first = s.renderer
+        s.set_world(a)
+        rend_a = s.renderer
+        monkeypatch.setattr(rend_a, "close", lambda: closed.append("a"))
+        s.set_world(main)  # back: the kept renderer, not a new one
+        assert s.renderer is first and not closed
+        s.set_world(b)  # main's renderer is kept now, a's (older) is closed
+        rend_b = s.renderer
+        assert closed == ["a"] and s._parked[1] is first and rend_b not in (first, rend_a)
+        poses = s.random_free_poses(2, torch.Generator().manual_seed(0))
+        y_b = s.reset(*poses).y
+        s.set_world(main)
+        s.set_world(b)  # b was the previous world: its renderer again, rendering the same
+        assert s.renderer is rend_b
+        torch.testing.assert_close(s.reset(*poses).y, y_b, rtol=0, atol=0)
