@@ -159,8 +159,10 @@ class Simulator:
         Whether a spot is *inside* a closed object is not tested (face winding in loaded meshes is too
         often inconsistent to trust); the world's flight box is what keeps poses in open space.
         """
-        hits = self.renderer.cast(rotation, position, self._probe)  # (B, 256)
-        return ~(hits.t < (self.cfg.sim.clearance if clearance is None else clearance)).any(-1)
+        clearance = self.cfg.sim.clearance if clearance is None else clearance
+        # rays only as long as the clearance: Embree stops there, and the test is the same
+        hits = self.renderer.cast(rotation, position, self._probe, max_distance=clearance)  # (B, 256)
+        return ~(hits.t < clearance).any(-1)
 
     def random_free_poses(self, n: int, generator: torch.Generator | None = None, max_tries: int = 50):
         """-> (n, 3, 3) uniform random attitudes, (n, 3) positions uniform in the world's flight box,

@@ -94,6 +94,21 @@ def test_backend_matches_trimesh(name, scene, rays, reference):
         caster.close()
 
 
+@pytest.mark.parametrize("name", [*FAST_BACKENDS, "trimesh"])
+def test_max_distance_makes_farther_hits_misses_and_keeps_the_rest(name, scene, rays):
+    caster = _make(name, scene)
+    try:
+        full, short = caster.cast(*rays), caster.cast(*rays, max_distance=2.0)
+    finally:
+        caster.close()
+    near = full.hit & (full.t <= 2.0)
+    assert 0.1 * len(near) < near.sum() < full.hit.sum()  # some hits kept, some dropped
+    assert torch.equal(short.hit, near)  # Embree stops at 2 m and finds exactly the nearer hits
+    assert torch.equal(short.t[near], full.t[near]) and torch.equal(short.face[near], full.face[near])
+    assert torch.isinf(short.t[~near]).all() and (short.face[~near] == -1).all()
+    assert (short.bary[~near] == 0).all()
+
+
 def test_bruteforce_matches_trimesh(scene, rays, reference):
     # R × F work: a fifth of the rays keeps this reference of the reference at about a second
     keep = torch.arange(0, len(rays[0]), 5)

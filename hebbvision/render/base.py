@@ -73,17 +73,24 @@ class RendererBase:
     def n(self) -> int:
         return self.eye.n
 
-    def cast(self, rotation: torch.Tensor, position: torch.Tensor, directions_body: torch.Tensor) -> Hits:
+    def cast(
+        self,
+        rotation: torch.Tensor,
+        position: torch.Tensor,
+        directions_body: torch.Tensor,
+        max_distance: float | None = None,
+    ) -> Hits:
         """(B, 3, 3) r_world_body, (B, 3) world positions, (..., 3) body-frame directions ->
-        Hits (B, ...) for rays from each body along each direction."""
-        return self._cast(rotation, position, directions_body)[0]
+        Hits (B, ...) for rays from each body along each direction; farther than ``max_distance`` (if
+        given) is a miss, and the ray caster may stop looking there."""
+        return self._cast(rotation, position, directions_body, max_distance)[0]
 
-    def _cast(self, rotation, position, directions_body) -> tuple[Hits, torch.Tensor]:
+    def _cast(self, rotation, position, directions_body, max_distance=None) -> tuple[Hits, torch.Tensor]:
         rotation, position = rotation.to(self.device, self.dtype), position.to(self.device, self.dtype)
         lead = (rotation.shape[0], *directions_body.shape[:-1])
         world_dirs = torch.einsum("bij,rj->bri", rotation, directions_body.reshape(-1, 3))  # (B, R, 3)
         origins = position[:, None, :].expand_as(world_dirs)
-        hits = self.caster.cast(origins, world_dirs)
+        hits = self.caster.cast(origins, world_dirs, max_distance)
         return hits.reshape(lead), world_dirs.reshape((*lead, 3))
 
     def render(self, rotation: torch.Tensor, position: torch.Tensor, nearness: bool = True) -> View:

@@ -39,6 +39,7 @@ __all__ = [
 ]
 
 _INF_BITS = np.array(np.inf, np.float32).view(np.int32)
+_FAR = np.float32(1e37)  # embreex's default tfar: every hit
 
 
 def build_scene(vertices: np.ndarray, faces: np.ndarray, *, robust: bool = False):
@@ -86,14 +87,17 @@ def cast_into(
     t_out: np.ndarray,
     face_out: np.ndarray,
     bary_out: np.ndarray,
+    max_distance: float | None = None,
 ) -> None:
     """(r, 3), (r, 3) float32 C-contiguous rays through `scene` (a ``NativeScene``, or embreex's
-    ``EmbreeScene``: the same hits) → the (r,) output slices, in place."""
+    ``EmbreeScene``: the same hits) → the (r,) output slices, in place. ``max_distance``: Embree stops
+    looking beyond it (a short ray costs a fraction of a long one) and farther hits are misses."""
+    far = _FAR if max_distance is None else np.float32(max_distance)
     if isinstance(scene, NativeScene):
         fn, handle = scene.intersect1, scene.handle
-        cast_rays(fn, handle, rayhit_buffer(), origins, directions, t_out, face_out, bary_out)
+        cast_rays(fn, handle, rayhit_buffer(), origins, directions, t_out, face_out, bary_out, far)
     else:
-        write_hits(scene.run(origins, directions, output=1), t_out, face_out, bary_out)
+        write_hits(scene.run(origins, directions, dists=float(far), output=1), t_out, face_out, bary_out)
 
 
 def hits_from_numpy(t: np.ndarray, face: np.ndarray, bary: np.ndarray, device: torch.device) -> Hits:
@@ -174,7 +178,9 @@ class EmbreeRayCaster(RayCasterBase):
         """The mesh as a ``NativeScene``, or None where no Embree 4 library loads."""
         return self.state["native"]
 
-    def _cast_flat(self, origins: torch.Tensor, directions: torch.Tensor) -> Hits:
+    casts_max_distance = True
+
+    def _cast_flat(self, origins: torch.Tensor, directions: torch.Tensor, max_distance=None) -> Hits:
         # .numpy() of a contiguous float32 CPU tensor is a view, so the only copies are Embree's own
         o = origins.detach().cpu().numpy()
         d = directions.detach().cpu().numpy()
@@ -182,7 +188,7 @@ class EmbreeRayCaster(RayCasterBase):
         t, face, bary = np.empty(n, np.float32), np.empty(n, np.int64), np.empty((n, 2), np.float32)
         for lo in range(0, n, self.chunk_rays):
             s = slice(lo, lo + self.chunk_rays)
-            cast_into(state_scene(self.state), o[s], d[s], t[s], face[s], bary[s])
+            cast_into(state_scene(self.state), o[s], d[s], t[s], face[s], bary[s], max_distance)
         return hits_from_numpy(t, face, bary, origins.device)
 
     def pool_for(self, n_rays: int) -> None:
@@ -217,7 +223,7 @@ def _ray_views(buf: memoryview, capacity: int) -> dict[str, np.ndarray]:
     return views
 
 
-def _cast_job(state: dict, buf: memoryview, counter, capacity: int, n_rays: int, chunk: int) -> int:
+def _cast_job(state: dict, buf: memoryview, counter, capacity: int, n_rays: int, chunk: int, far=None) -> int:
     """Pool job: cast chunks [k·chunk, (k+1)·chunk) of the shared ray block until the counter passes
     the end; returns the rays this process cast."""
     views, scene, done = _ray_views(buf, capacity), state_scene(state), 0
@@ -233,6 +239,7 @@ def _cast_job(state: dict, buf: memoryview, counter, capacity: int, n_rays: int,
             views["t"][lo:hi],
             views["face"][lo:hi],
             views["bary"][lo:hi],
+            far,
         )
         done += hi - lo
 
@@ -312,11 +319,13 @@ class ParallelEmbreeRayCaster(RayCasterBase):
             self._finalizer = weakref.finalize(self, self._pool.close)
         return self._pool
 
-    def _cast_flat(self, origins: torch.Tensor, directions: torch.Tensor) -> Hits:
+    casts_max_distance = True
+
+    def _cast_flat(self, origins: torch.Tensor, directions: torch.Tensor, max_distance=None) -> Hits:
         n, dev = len(origins), origins.device
         pool = self.pool_for(n)
         if pool is None:
-            return self._local.cast(origins, directions)
+            return self._local.cast(origins, directions, max_distance)
         buf = pool.block("cast", n * _RAY_BYTES)
         capacity = len(buf) // _RAY_BYTES
         views = _ray_views(buf, capacity)
@@ -324,7 +333,7 @@ class ParallelEmbreeRayCaster(RayCasterBase):
         # take the core the worker is about to need (measured: mp fell to 0.5× one core)
         views["origins"][:n] = origins.detach().cpu().numpy()
         views["directions"][:n] = directions.detach().cpu().numpy()
-        pool.run(_cast_job, "cast", capacity, n, self.chunk_rays, local=self._local.state)
+        pool.run(_cast_job, "cast", capacity, n, self.chunk_rays, max_distance, local=self._local.state)
         # copies, because the shared block is overwritten by the next cast
         t, face, bary = (torch.from_numpy(views[k][:n].copy()) for k in ("t", "face", "bary"))
         return Hits(t.to(dev), face.to(dev), bary.to(dev))

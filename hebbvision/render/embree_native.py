@@ -196,14 +196,15 @@ def intersect1(typingctx, fn, scene, rayhit):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def trace(fn, scene, address, rayhit, words, ox, oy, oz, dx, dy, dz):
+def trace(fn, scene, address, rayhit, words, ox, oy, oz, dx, dy, dz, tfar):
     """One ray from (ox, oy, oz) along (dx, dy, dz) through ``scene`` (``NativeScene.handle``; ``fn``: its
-    ``intersect1``), set up as embreex's ``run`` sets it (tnear 0, tfar 1e37, all masks), in the
+    ``intersect1``), hits up to ``tfar`` (embreex's default: 1e37), set up as embreex's ``run`` sets it
+    (tnear 0, all masks), in the
     ``rayhit_buffer`` at ``address`` (``rayhit`` float32 / ``words`` uint32 views of it) -> the face
     (-1: miss); tfar, u and v are then ``rayhit[RH_TFAR]``, ``rayhit[RH_U]``, ``rayhit[RH_V]``."""
     rayhit[0], rayhit[1], rayhit[2], rayhit[3] = ox, oy, oz, np.float32(0.0)
     rayhit[4], rayhit[5], rayhit[6], rayhit[7] = dx, dy, dz, np.float32(0.0)
-    rayhit[RH_TFAR] = np.float32(1e37)
+    rayhit[RH_TFAR] = tfar
     words[RH_MASK], words[RH_ID], words[RH_FLAGS] = INVALID_ID, 0, 0
     for word in (RH_PRIM, RH_GEOM, RH_INST):
         words[word] = INVALID_ID
@@ -213,16 +214,16 @@ def trace(fn, scene, address, rayhit, words, ox, oy, oz, dx, dy, dz):
 
 
 @numba.njit(cache=True, nogil=True)
-def cast_rays(fn, scene, rayhit, origins, dirs, t_out, face_out, bary_out):
-    """(R, 3) float32 origins and directions through a ``NativeScene`` -> t (R,) float32 (+inf miss),
-    face (R,) int64 (-1 miss), bary (R, 2) float32 (0 miss), in place: ``embree_backend.write_hits``'s
-    convention, from the same hits as embreex's ``run``."""
+def cast_rays(fn, scene, rayhit, origins, dirs, t_out, face_out, bary_out, tfar):
+    """(R, 3) float32 origins and directions through a ``NativeScene``, hits up to float32 ``tfar`` ->
+    t (R,) float32 (+inf miss), face (R,) int64 (-1 miss), bary (R, 2) float32 (0 miss), in place:
+    ``embree_backend.write_hits``'s convention, from the same hits as embreex's ``run``."""
     words = rayhit.view(np.uint32)
     address = np.uintp(rayhit.ctypes.data)
     for rr in range(origins.shape[0]):
         r = np.uintp(rr)
         face = trace(fn, scene, address, rayhit, words, origins[r, 0], origins[r, 1], origins[r, 2],
-                     dirs[r, 0], dirs[r, 1], dirs[r, 2])  # fmt: skip
+                     dirs[r, 0], dirs[r, 1], dirs[r, 2], tfar)  # fmt: skip
         face_out[r] = face
         if face >= 0:
             t_out[r], bary_out[r, 0], bary_out[r, 1] = rayhit[RH_TFAR], rayhit[RH_U], rayhit[RH_V]

@@ -51,6 +51,16 @@ class Hits:
             bary=torch.zeros((*shape, 2), dtype=torch.float32, device=device),
         )
 
+    def within(self, max_distance: float) -> Hits:
+        """The same hits with those farther than ``max_distance`` made misses (t = inf, face = -1, bary 0)."""
+        far = self.t > max_distance
+        keep = ~far
+        return Hits(
+            torch.where(far, torch.full_like(self.t, torch.inf), self.t),
+            torch.where(far, torch.full_like(self.face, -1), self.face),
+            self.bary * keep[..., None].to(self.bary.dtype),
+        )
+
     def reshape(self, shape: tuple[int, ...]) -> Hits:
         """(*shape,) view of the same hits with new leading dimensions."""
         return Hits(self.t.reshape(shape), self.face.reshape(shape), self.bary.reshape((*shape, 2)))
@@ -67,16 +77,27 @@ class Hits:
 class RayCaster(Protocol):
     """Anything that casts rays against a fixed triangle mesh."""
 
-    def cast(self, origins: torch.Tensor, directions: torch.Tensor) -> Hits:
-        """(..., 3), (..., 3) float32 world-frame rays → `Hits` (...,) on the same device."""
+    def cast(
+        self, origins: torch.Tensor, directions: torch.Tensor, max_distance: float | None = None
+    ) -> Hits:
+        """(..., 3), (..., 3) float32 world-frame rays → `Hits` (...,) on the same device; hits farther
+        than ``max_distance`` (if given) are misses."""
         ...
 
 
 class RayCasterBase:
-    """Shared checks for backends: validation, flattening of leading dims, R = 0; subclasses do (R, 3)."""
+    """Shared checks for backends: validation, flattening of leading dims, R = 0; subclasses do (R, 3).
 
-    def cast(self, origins: torch.Tensor, directions: torch.Tensor) -> Hits:
-        """(..., 3), (..., 3) float32 world-frame rays → `Hits` (...,) on the same device."""
+    ``max_distance``: a backend whose ``_cast_flat`` takes it (``casts_max_distance``) stops looking
+    beyond it, which makes short rays cheap; for the others the farther hits are dropped afterwards."""
+
+    casts_max_distance = False
+
+    def cast(
+        self, origins: torch.Tensor, directions: torch.Tensor, max_distance: float | None = None
+    ) -> Hits:
+        """(..., 3), (..., 3) float32 world-frame rays → `Hits` (...,) on the same device; hits farther
+        than ``max_distance`` (if given) are misses."""
         if origins.shape != directions.shape or origins.shape[-1:] != (3,):
             raise ValueError(
                 f"origins {tuple(origins.shape)} and directions {tuple(directions.shape)}"
@@ -88,7 +109,11 @@ class RayCasterBase:
         # float32 and contiguous once here, so every backend can hand raw buffers to native code
         o = origins.reshape(-1, 3).to(torch.float32).contiguous()
         d = directions.reshape(-1, 3).to(device=o.device, dtype=torch.float32).contiguous()
-        return self._cast_flat(o, d).reshape(lead)
+        if max_distance is None:
+            return self._cast_flat(o, d).reshape(lead)
+        if self.casts_max_distance:
+            return self._cast_flat(o, d, max_distance).within(max_distance).reshape(lead)
+        return self._cast_flat(o, d).within(max_distance).reshape(lead)
 
     def _cast_flat(self, origins: torch.Tensor, directions: torch.Tensor) -> Hits:
         """(R, 3), (R, 3) contiguous float32, R > 0 → `Hits` (R,)."""

@@ -28,6 +28,7 @@ from .shade_kernel import shade_reduce as _shade
 
 __all__ = ["EyeRays", "ViewArrays", "pose_rows", "render_bodies", "render_views", "shade_reduce"]
 
+_FAR = np.float32(1e37)  # embreex's tfar: every hit
 CHUNK_RAYS = 32768  # rays cast per chunk of bodies: Embree's outputs and the shading stay in cache
 
 
@@ -154,7 +155,7 @@ def _cast_bodies(fn, scene, rayhit, poses, b0, b1, body_dirs, prim, tfar, u, v, 
         for jj in range(m):
             j = _U(jj)
             dx, dy, dz = _rotate(rot, body_dirs[j, 0], body_dirs[j, 1], body_dirs[j, 2])
-            prim[r] = trace(fn, scene, address, rayhit, words, px, py, pz, dx, dy, dz)
+            prim[r] = trace(fn, scene, address, rayhit, words, px, py, pz, dx, dy, dz, _FAR)
             tfar[r], u[r], v[r] = rayhit[rh.RH_TFAR], rayhit[rh.RH_U], rayhit[rh.RH_V]
             dirs[r, 0], dirs[r, 1], dirs[r, 2] = dx, dy, dz
             r += _U(1)
