@@ -119,12 +119,12 @@ class Simulator:
         if world is self.world:
             return
         previous = None if self.renderer is None else (self.world, self.renderer)
-        if self._parked is not None and self._parked[0] is world:
-            self.renderer, self._parked = self._parked[1], None
+        parked, self._parked = self._parked, None
+        if parked is not None and parked[0] is world:
+            self.renderer = parked[1]
         else:
-            if self._parked is not None:
-                self._parked[1].close()
-                self._parked = None
+            if parked is not None:
+                parked[1].close()
             self.renderer = self._make_renderer(world)
         self._parked = previous
         self.world = world

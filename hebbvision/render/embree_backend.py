@@ -23,7 +23,7 @@ import weakref
 import numpy as np
 import torch
 
-from .embree_native import EmbreeNotFound, NativeScene, cast_rays, rayhit_buffer
+from .embree_native import FAR, EmbreeNotFound, NativeScene, cast_rays, rayhit_buffer
 from .pool import WorkerPool, next_chunk
 from .raycast import Hits, RayCaster, RayCasterBase, register_raycaster
 
@@ -39,7 +39,6 @@ __all__ = [
 ]
 
 _INF_BITS = np.array(np.inf, np.float32).view(np.int32)
-_FAR = np.float32(1e37)  # embreex's default tfar: every hit
 
 
 def build_scene(vertices: np.ndarray, faces: np.ndarray, *, robust: bool = False):
@@ -92,7 +91,7 @@ def cast_into(
     """(r, 3), (r, 3) float32 C-contiguous rays through `scene` (a ``NativeScene``, or embreex's
     ``EmbreeScene``: the same hits) → the (r,) output slices, in place. ``max_distance``: Embree stops
     looking beyond it (a short ray costs a fraction of a long one) and farther hits are misses."""
-    far = _FAR if max_distance is None else np.float32(max_distance)
+    far = FAR if max_distance is None else np.float32(max_distance)
     if isinstance(scene, NativeScene):
         fn, handle = scene.intersect1, scene.handle
         cast_rays(fn, handle, rayhit_buffer(), origins, directions, t_out, face_out, bary_out, far)
@@ -223,7 +222,9 @@ def _ray_views(buf: memoryview, capacity: int) -> dict[str, np.ndarray]:
     return views
 
 
-def _cast_job(state: dict, buf: memoryview, counter, capacity: int, n_rays: int, chunk: int, far=None) -> int:
+def _cast_job(
+    state: dict, buf: memoryview, counter, capacity: int, n_rays: int, chunk: int, max_distance=None
+) -> int:
     """Pool job: cast chunks [k·chunk, (k+1)·chunk) of the shared ray block until the counter passes
     the end; returns the rays this process cast."""
     views, scene, done = _ray_views(buf, capacity), state_scene(state), 0
@@ -239,7 +240,7 @@ def _cast_job(state: dict, buf: memoryview, counter, capacity: int, n_rays: int,
             views["t"][lo:hi],
             views["face"][lo:hi],
             views["bary"][lo:hi],
-            far,
+            max_distance,
         )
         done += hi - lo
 

@@ -28,6 +28,7 @@ from numba import types
 from numba.extending import intrinsic
 
 __all__ = [
+    "FAR",
     "INVALID_ID",
     "RAYHIT_WORDS",
     "EmbreeNotFound",
@@ -49,6 +50,7 @@ INVALID_ID = 0xFFFFFFFF  # RTC_INVALID_GEOMETRY_ID: no hit
 # u, v, primID, geomID, instID[1] (and instPrimID[1] in builds with instance arrays): 22 words at most
 RH_TFAR, RH_MASK, RH_ID, RH_FLAGS, RH_U, RH_V, RH_PRIM, RH_GEOM, RH_INST = 8, 9, 10, 11, 15, 16, 17, 18, 19
 RAYHIT_WORDS = 32  # with room to spare; 16-byte alignment is taken inside this buffer (``rayhit_buffer``)
+FAR = np.float32(1e37)  # embreex's default tfar: every hit counts
 
 
 class EmbreeNotFound(ImportError):
@@ -118,7 +120,7 @@ class NativeScene:
     its ``EmbreeScene`` (default device and build quality; ``robust`` sets RTC_SCENE_FLAG_ROBUST).
 
     vertices (V, 3), faces (F, 3) int: the mesh. ``handle`` and ``intersect1`` (integers: the RTCScene and
-    the address of ``rtcIntersect1``) are what ``cast_bodies`` takes."""
+    the address of ``rtcIntersect1``) are what ``trace``, ``cast_rays`` and ``views._cast_bodies`` take."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, robust: bool = False):
         lib = self._lib = embree_library()
@@ -198,10 +200,10 @@ def intersect1(typingctx, fn, scene, rayhit):
 @numba.njit(cache=True, nogil=True, inline="always")
 def trace(fn, scene, address, rayhit, words, ox, oy, oz, dx, dy, dz, tfar):
     """One ray from (ox, oy, oz) along (dx, dy, dz) through ``scene`` (``NativeScene.handle``; ``fn``: its
-    ``intersect1``), hits up to ``tfar`` (embreex's default: 1e37), set up as embreex's ``run`` sets it
-    (tnear 0, all masks), in the
-    ``rayhit_buffer`` at ``address`` (``rayhit`` float32 / ``words`` uint32 views of it) -> the face
-    (-1: miss); tfar, u and v are then ``rayhit[RH_TFAR]``, ``rayhit[RH_U]``, ``rayhit[RH_V]``."""
+    ``intersect1``), hits up to ``tfar`` (``FAR``: all), set up as embreex's ``run`` sets it (tnear 0,
+    all masks), in the ``rayhit_buffer`` at ``address`` (``rayhit`` float32 / ``words`` uint32 views of
+    it) -> the face (-1: miss); tfar, u and v are then ``rayhit[RH_TFAR]``, ``rayhit[RH_U]``,
+    ``rayhit[RH_V]``."""
     rayhit[0], rayhit[1], rayhit[2], rayhit[3] = ox, oy, oz, np.float32(0.0)
     rayhit[4], rayhit[5], rayhit[6], rayhit[7] = dx, dy, dz, np.float32(0.0)
     rayhit[RH_TFAR] = tfar

@@ -89,7 +89,8 @@ class RayCasterBase:
     """Shared checks for backends: validation, flattening of leading dims, R = 0; subclasses do (R, 3).
 
     ``max_distance``: a backend whose ``_cast_flat`` takes it (``casts_max_distance``) stops looking
-    beyond it, which makes short rays cheap; for the others the farther hits are dropped afterwards."""
+    beyond it, which makes short rays cheap; every backend's farther hits are then dropped (``within``),
+    so the limit is exact whatever rounding a backend applies to it."""
 
     casts_max_distance = False
 
@@ -111,9 +112,8 @@ class RayCasterBase:
         d = directions.reshape(-1, 3).to(device=o.device, dtype=torch.float32).contiguous()
         if max_distance is None:
             return self._cast_flat(o, d).reshape(lead)
-        if self.casts_max_distance:
-            return self._cast_flat(o, d, max_distance).within(max_distance).reshape(lead)
-        return self._cast_flat(o, d).within(max_distance).reshape(lead)
+        hits = self._cast_flat(o, d, max_distance) if self.casts_max_distance else self._cast_flat(o, d)
+        return hits.within(max_distance).reshape(lead)
 
     def _cast_flat(self, origins: torch.Tensor, directions: torch.Tensor) -> Hits:
         """(R, 3), (R, 3) contiguous float32, R > 0 → `Hits` (R,)."""

@@ -4,9 +4,8 @@ One process renders a chunk of bodies (``render_bodies``) through an Embree scen
 chunk's world rays and casts them (``_cast_bodies``: both at once, through Embree's C API on a
 ``NativeScene``; or through embreex where that library does not load), shades every hit and reduces
 each ommatidium's K sub-rays with their weights, all in cache-sized pieces with numba loops, and writes
-only the finished views. The eye's
-body-frame geometry and the shading tables travel as one ``EyeRays``. ``fused.FusedEyeRenderer``
-spreads the chunks over processes.
+only the finished views. The eye's body-frame geometry and the shading tables travel as one
+``EyeRays``. ``fused.FusedEyeRenderer`` spreads the chunks over processes.
 
 The rule is the torch path's (``renderer.EyeRenderer``), which it is tested against.
 """
@@ -22,13 +21,12 @@ from numba import types
 from numba.extending import intrinsic
 
 from . import embree_native as rh
-from .embree_native import NativeScene, rayhit_buffer, trace
+from .embree_native import FAR, NativeScene, rayhit_buffer, trace
 from .shade_kernel import _U, ShadingTables
 from .shade_kernel import shade_reduce as _shade
 
 __all__ = ["EyeRays", "ViewArrays", "pose_rows", "render_bodies", "render_views", "shade_reduce"]
 
-_FAR = np.float32(1e37)  # embreex's tfar: every hit
 CHUNK_RAYS = 32768  # rays cast per chunk of bodies: Embree's outputs and the shading stay in cache
 
 
@@ -155,7 +153,7 @@ def _cast_bodies(fn, scene, rayhit, poses, b0, b1, body_dirs, prim, tfar, u, v, 
         for jj in range(m):
             j = _U(jj)
             dx, dy, dz = _rotate(rot, body_dirs[j, 0], body_dirs[j, 1], body_dirs[j, 2])
-            prim[r] = trace(fn, scene, address, rayhit, words, px, py, pz, dx, dy, dz, _FAR)
+            prim[r] = trace(fn, scene, address, rayhit, words, px, py, pz, dx, dy, dz, FAR)
             tfar[r], u[r], v[r] = rayhit[rh.RH_TFAR], rayhit[rh.RH_U], rayhit[rh.RH_V]
             dirs[r, 0], dirs[r, 1], dirs[r, 2] = dx, dy, dz
             r += _U(1)
