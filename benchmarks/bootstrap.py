@@ -1,10 +1,18 @@
 """Bootstrapping throughput vs its bound, on the default config (forest.yaml); prints one JSON line.
 
 Runs ``--episodes`` torque and as many force episodes of the default config (a slice of the paper-scale
-run: the cost per episode does not depend on how many there are), and compares the time per episode with
-the bound max(render time at raw Embree throughput on one core, Hebbian FLOPs at measured matmul
-throughput). Also extrapolates the full default run. Targets (issue 5): full run <= 10 min on 2 cores,
-time within 1.5x of the bound.
+run) and compares the time with the bound: per batch, max(its renders at raw Embree throughput on one
+core, its Hebbian FLOPs at measured matmul throughput). Also extrapolates the full default run.
+
+The raw reference is paired with each batch (this VM's speed drifts by tens of percent from minute to
+minute, so one short reference sample taken once can flatter or damn the whole run): after a batch is
+timed, one core casts that batch's own rays (its world, its bodies' last poses, every ommatidium's
+sub-rays) with raw `scene.run`, untimed. ``ratio_to_bound`` is the sum of the batches' seconds over the
+sum of their bounds (``ratio_to_bound_main_world_reference``: the same with the main world's rate for
+every batch, as this benchmark measured before); ``ratio_to_bound_after_first`` leaves out batch 0,
+which also pays the one-time costs (worker start, compiled kernels loaded from numba's cache) that a
+40,000-episode run amortizes.
+Targets: full run <= 10 min on 2 cores (issue 5), ratio to bound <= 1.2 (issue 18).
 """
 
 from __future__ import annotations
@@ -20,30 +28,42 @@ import torch
 from hebbvision import load_config
 from hebbvision.config import with_subrays
 from hebbvision.learning import Bootstrapper
+from hebbvision.learning.hebbian import gram
 from hebbvision.render.embree_backend import build_scene
 from hebbvision.simulator import Simulator
 
 
-def raw_embree_rays_per_s(sim, n_bodies: int = 64) -> float:
-    r, p = sim.random_free_poses(n_bodies, torch.Generator().manual_seed(5))
-    dirs = torch.einsum("bij,nkj->bnki", r, sim.renderer.subray_directions).reshape(-1, 3).numpy()
-    origins = p[:, None, None, :].expand(-1, sim.eye.n, sim.renderer.subrays, 3).reshape(-1, 3).numpy()
-    o, d = np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(dirs, np.float32)
-    scene = build_scene(sim.world.vertices, sim.world.faces)
-    scene.run(o, d, output=1)
-    start = time.perf_counter()
-    for _ in range(3):
+class RawReference:
+    """Rays/s of one raw Embree core on a batch's own rays: its world, its bodies' current poses."""
+
+    def __init__(self):
+        self._scenes: dict[int, object] = {}  # id(world) -> embreex scene, built once per world
+
+    def __call__(self, sim: Simulator) -> float:
+        world, state = sim.world, sim.state
+        scene = self._scenes.get(id(world))
+        if scene is None:
+            scene = self._scenes[id(world)] = build_scene(world.vertices, world.faces)
+        dirs = torch.einsum("bij,nkj->bnki", state.rotation, sim.renderer.subray_directions)
+        o = state.p[:, None, None, :].expand_as(dirs)
+        o, d = (np.ascontiguousarray(x.reshape(-1, 3).numpy(), np.float32) for x in (o, dirs))
+        scene.run(o, d, output=1)  # warm: caches, page faults of the output arrays
+        start = time.perf_counter()
         scene.run(o, d, output=1)
-    return 3 * len(o) / (time.perf_counter() - start)
+        return len(o) / (time.perf_counter() - start)
 
 
 def matmul_flops(n: int, samples: int) -> float:
-    a, b = torch.rand(3 * n, samples), torch.rand(samples, n)
-    a @ b
-    start = time.perf_counter()
+    """FLOP/s of the Hebbian correlation's product as the accumulator computes it (``gram``, OpenBLAS on
+    the CPU), (3n x S) @ (S x n), best of 3."""
+    a, b = torch.rand(samples, 3 * n), torch.rand(samples, n)
+    gram(a, b)
+    best = float("inf")
     for _ in range(3):
-        a @ b
-    return 3 * 2 * 3 * n * n * samples / (time.perf_counter() - start)
+        start = time.perf_counter()
+        gram(a, b)
+        best = min(best, time.perf_counter() - start)
+    return 2 * 3 * n * n * samples / best
 
 
 def main() -> None:
@@ -57,35 +77,47 @@ def main() -> None:
     cfg = with_subrays(cfg, cfg.bootstrap.subrays)  # learning renders at bootstrap.subrays, as in training
     sim = Simulator(cfg)
     boot = Bootstrapper(cfg, sim)
-    start = time.perf_counter()
-    for j in boot.remaining_batches():  # fly and learn, as the train program's loop does
-        boot.learn(j, boot.fly(j))
-    seconds = time.perf_counter() - start
-    episodes = boot.episodes_done
-    sim.set_world(boot.worlds.main)
     steps = max(1, round(cfg.bootstrap.duration / cfg.dynamics.dt))
     n, k = sim.eye.n, sim.renderer.subrays
-    raw = raw_embree_rays_per_s(sim)
     gemm = matmul_flops(n, cfg.sim.batch_size * steps)
-    render_bound = steps * n * k / raw
-    # per sample: the M (or N) correlation 2 * 3n^2 and the second moment of y 2 n^2 flops
-    hebbian_bound = steps * (2 * 3 * n * n + 2 * n * n) / gemm
-    per_episode = seconds / episodes
+    reference = RawReference()
+    batches = []  # (seconds, episodes, raw rays/s, kind) per batch
+    for j in boot.remaining_batches():  # fly and learn, as the train program's loop does
+        done, start = boot.episodes_done, time.perf_counter()
+        boot.learn(j, boot.fly(j))
+        seconds = time.perf_counter() - start
+        batches.append((seconds, boot.episodes_done - done, reference(sim), boot.plan.kind(j)[0] == "torque"))
+    sim.close()
+    seconds, episodes, raw, in_main = (np.array(x, np.float64) for x in zip(*batches))
+    render_bound = episodes * steps * n * k / raw  # per batch
+    # per sample: the M (or N) correlation 2 * 3n^2 flops and the second moment of y n^2 (one triangle)
+    hebbian_bound = episodes * steps * (2 * 3 * n * n + n * n) / gemm
+    bound = np.maximum(render_bound, hebbian_bound)
+    # the reference as measured before (issue 18's numbers): the main world's rate for every batch, which
+    # overstates the cost of the force worlds' rays (sparser worlds: Embree casts them ~1.5-2x faster)
+    main_rate = float(np.median(raw[in_main == 1])) if in_main.any() else float(np.median(raw))
+    main_bound = np.maximum(episodes * steps * n * k / main_rate, hebbian_bound)
+    per_episode = seconds.sum() / episodes.sum()
     total_full = full.bootstrap.episodes + full.bootstrap.force_episodes
     result = {
-        "benchmark": "bootstrap", "config": opts.config, "episodes_run": episodes, "steps_per_episode": steps,
-        "subrays": k, "batch": cfg.sim.batch_size, "seconds": round(seconds, 2),
-        "episodes_per_second": round(episodes / seconds, 2),
-        "raw_embree_rays_per_s_one_core": round(raw), "matmul_gflops": round(gemm / 1e9, 1),
-        "bound_seconds_per_episode": round(max(render_bound, hebbian_bound), 5),
-        "render_bound_seconds_per_episode": round(render_bound, 5),
-        "hebbian_bound_seconds_per_episode": round(hebbian_bound, 5),
-        "ratio_to_bound": round(per_episode / max(render_bound, hebbian_bound), 3),
+        "benchmark": "bootstrap", "config": opts.config, "episodes_run": int(episodes.sum()),
+        "steps_per_episode": steps, "subrays": k, "batch": cfg.sim.batch_size,
+        "seconds": round(float(seconds.sum()), 2),
+        "episodes_per_second": round(float(episodes.sum() / seconds.sum()), 2),
+        "raw_embree_rays_per_s_one_core": round(float(np.median(raw))),
+        "raw_embree_rays_per_s_min_max": [round(float(raw.min())), round(float(raw.max()))],
+        "matmul_gflops": round(gemm / 1e9, 1),
+        "bound_seconds_per_episode": round(float(bound.sum() / episodes.sum()), 5),
+        "render_bound_seconds_per_episode": round(float(render_bound.sum() / episodes.sum()), 5),
+        "hebbian_bound_seconds_per_episode": round(float(hebbian_bound.sum() / episodes.sum()), 5),
+        "ratio_to_bound": round(float(seconds.sum() / bound.sum()), 3),
+        "ratio_to_bound_after_first": round(float(seconds[1:].sum() / bound[1:].sum()), 3),
+        "ratio_to_bound_per_batch": [round(float(x), 3) for x in seconds / bound],
+        "ratio_to_bound_main_world_reference": round(float(seconds.sum() / main_bound.sum()), 3),
         "full_run_episodes": total_full, "full_run_minutes_estimate": round(total_full * per_episode / 60, 2),
-        "targets": {"full_run_minutes": 10, "ratio_to_bound": 1.5},
+        "targets": {"full_run_minutes": 10, "ratio_to_bound": 1.2},
         "loadavg_1min": round(os.getloadavg()[0], 2),
     }
-    sim.close()
     print(json.dumps(result))
 
 

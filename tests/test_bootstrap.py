@@ -15,6 +15,7 @@ import torch
 from hebbvision import load_config
 from hebbvision.checkpoint import CheckpointError, load_checkpoint, load_controller, save_checkpoint
 from hebbvision.learning import Bootstrapper, HebbianAccumulator, Plan
+from hebbvision.learning.hebbian import gram, self_gram
 from hebbvision.programs.train import resume_from, save_learner_checkpoint
 from hebbvision.simulator import Simulator
 
@@ -57,6 +58,26 @@ def test_accumulator_matches_brute_force():
     torch.testing.assert_close(a_none, m)
     a_inv, _ = acc.tensors("inverse-covariance", ridge=1e-3)
     assert a_inv.shape == (n, 3, n) and torch.isfinite(a_inv).all()
+
+
+def test_blas_grams_match_torch_products():
+    """The CPU float32 path (OpenBLAS sgemm / ssyrk) against float64 torch products, on contiguous and
+    strided inputs; other dtypes and autograd inputs take torch's product itself."""
+    gen = torch.Generator().manual_seed(1)
+    s = torch.rand(300, 41, generator=gen)
+    t = torch.randn(300, 17, generator=gen)
+    for left, right in ((s, t), (s[:, ::2], t[::1, 3:]), (s.T.contiguous().T, t)):
+        ref = left.double().T @ right.double()
+        out = gram(left, right)
+        assert out.dtype == torch.float32 and out.shape == ref.shape and out.is_contiguous()
+        torch.testing.assert_close(out.double(), ref, rtol=1e-5, atol=1e-4)
+        sym = self_gram(left)
+        torch.testing.assert_close(sym.double(), left.double().T @ left.double(), rtol=1e-5, atol=1e-4)
+        assert torch.equal(sym, sym.T)
+    assert gram(s.double(), t.double()).dtype == torch.float64
+    torch.testing.assert_close(gram(s.double(), t.double()), s.double().T @ t.double())
+    grad = s.clone().requires_grad_()
+    assert gram(grad, t).requires_grad and self_gram(grad).requires_grad
 
 
 def test_plan_alternates_and_covers_every_batch():

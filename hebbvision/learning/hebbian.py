@@ -12,11 +12,41 @@ Nothing here reads the eye's directions: only the images and the agent's own com
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.distributed as dist
+from scipy.linalg import blas
 from torch import nn
 
-__all__ = ["HebbianAccumulator"]
+__all__ = ["HebbianAccumulator", "gram", "self_gram"]
+
+
+def _host_float32(*xs: torch.Tensor) -> bool:
+    return all(x.device.type == "cpu" and x.dtype == torch.float32 and not x.requires_grad for x in xs)
+
+
+def gram(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """(S, m), (S, n) -> (m, n) left^T right, in the inputs' dtype.
+
+    CPU float32 goes to scipy's OpenBLAS sgemm: measured 1.5x the FLOP rate of torch's matmul (MKL) on
+    this project's AMD machines (133 vs 85 GFLOP/s, two cores, the Hebbian shape (3n x S) @ (S x n));
+    anything else (GPU, float64, autograd) is torch's ``left.T @ right``.
+    """
+    if not _host_float32(left, right):
+        return left.T @ right
+    # a C-order (S, m) array is the Fortran-order (m, S) matrix BLAS takes, and BLAS's Fortran-order
+    # (n, m) answer right^T left is the C-order (m, n) one wanted: no copy on the way in or out
+    a, b = np.ascontiguousarray(left.numpy()), np.ascontiguousarray(right.numpy())
+    return torch.from_numpy(blas.sgemm(1.0, b.T, a.T, trans_b=1).T)
+
+
+def self_gram(x: torch.Tensor) -> torch.Tensor:
+    """(S, n) -> (n, n) x^T x, in x's dtype. CPU float32: OpenBLAS ssyrk, which computes one triangle
+    (half the FLOPs of a product; measured 2x torch's ``x.T @ x``), mirrored into the other."""
+    if not _host_float32(x):
+        return x.T @ x
+    upper = torch.from_numpy(blas.ssyrk(1.0, np.ascontiguousarray(x.numpy()).T))  # C = a a^T, a = x^T
+    return upper + upper.triu(1).T
 
 
 class HebbianAccumulator(nn.Module):
@@ -41,12 +71,12 @@ class HebbianAccumulator(nn.Module):
     def correlation(command: torch.Tensor, y_dot: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """(S, 3), (S, n), (S, n) samples -> (n, 3, n) sum_i command_i^k y_dot_i^u y_i^s.
 
-        One (3n x S) @ (S x n) product in the images' dtype (float32: the fast path), summed into
-        float64 by the caller.
+        One (3n x S) @ (S x n) product (``gram``) in the images' dtype (float32: the fast path), summed
+        into float64 by the caller.
         """
         n = y.shape[-1]
         left = (y_dot[:, :, None] * command[:, None, :]).reshape(-1, n * 3)  # (S, 3n): [u, k]
-        return (left.T @ y).reshape(n, 3, n)
+        return gram(left, y).reshape(n, 3, n)
 
     @torch.no_grad()
     def update(
@@ -64,7 +94,7 @@ class HebbianAccumulator(nn.Module):
         def fold(total: torch.Tensor, batch: torch.Tensor) -> None:
             if self.decay != 1.0:  # a full pass over a 47 MB buffer: skip it for plain means
                 total.mul_(self.decay)
-            total.add_(batch.double(), alpha=weight)
+            total.add_(batch, alpha=weight)  # float32 into float64: exact, and no 47 MB temporary
 
         count = torch.tensor(float(y.shape[0]), dtype=torch.float64)
         if torque is not None:
@@ -76,7 +106,7 @@ class HebbianAccumulator(nn.Module):
             fold(self.Ny_sum, y_dot.T @ force)
             fold(self.N_weight, count)
         fold(self.y_sum, y.sum(0))
-        fold(self.yy_sum, y.T @ y)
+        fold(self.yy_sum, self_gram(y))
         fold(self.y_weight, count)
 
     # ---- the means ---------------------------------------------------------------------------------
