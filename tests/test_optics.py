@@ -127,6 +127,10 @@ def test_quantize_8bit_grid_and_error():
     inside = (y >= 0) & (y <= 1)
     assert float((q[inside] - y[inside]).abs().max()) <= 1 / 510 + 1e-12
     assert float(q.min()) == 0.0 and float(q.max()) == 1.0
+    x = torch.rand(64, 100, generator=torch.Generator().manual_seed(0)) * 1.2 - 0.1
+    before = x.clone()
+    assert torch.equal(quantize_8bit(x), torch.round(x.clamp(0.0, 1.0) * 255.0) / 255.0)
+    assert torch.equal(x, before)  # the input is left as it was
 
 
 def test_shot_noise_variance_and_range():
