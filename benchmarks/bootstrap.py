@@ -85,6 +85,8 @@ def main() -> None:
     for j in boot.remaining_batches():  # fly and learn, as the train program's loop does
         done, start = boot.episodes_done, time.perf_counter()
         boot.learn(j, boot.fly(j))
+        if j == boot.plan.total - 1:
+            boot.fold_pending()  # the last batch's update, which no next flight overlaps
         seconds = time.perf_counter() - start
         batches.append((seconds, boot.episodes_done - done, reference(sim), boot.plan.kind(j)[0] == "torque"))
     sim.close()

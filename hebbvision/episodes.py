@@ -34,6 +34,7 @@ from .simulator import Goal, Observation, Simulator
 __all__ = [
     "MAX_OMEGA",
     "MAX_V",
+    "Constant",
     "Flight",
     "Policy",
     "Start",
@@ -82,9 +83,20 @@ class Flight:
     last: Observation
 
 
+@dataclass(frozen=True)
+class Constant:
+    """The same command (B, 3), (B, 3) at every step: open loop, so ``fly`` renders all its steps at once."""
+
+    a: torch.Tensor
+    b: torch.Tensor
+
+    def __call__(self, obs: Observation) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.a, self.b
+
+
 def constant(a: torch.Tensor, b: torch.Tensor) -> Policy:
     """The same command (B, 3), (B, 3) at every step."""
-    return lambda obs: (a, b)
+    return Constant(a, b)
 
 
 def controlled_by(controller, goal: Goal, nearness: bool = False) -> Policy:
@@ -103,14 +115,29 @@ def fly(
     observe: Callable[[int, Observation], None] | None = None,
     halt: Callable[[Observation], torch.Tensor] | None = None,
     nearness: bool = False,
+    alongside: Callable[[], object] | None = None,
 ) -> Flight:
     """Reset ``sim`` to ``start`` and fly ``steps`` steps under ``policy`` (see the module docstring);
     under ``torch.no_grad``. ``halt(obs) -> (B,) bool``: bodies to stop from now on (checked after every
-    step). ``nearness``: render the true nearness mu (else NaN when K > 1)."""
+    step). ``nearness``: render the true nearness mu (else NaN when K > 1). ``alongside()``: other work
+    of the caller's, run once: while the workers render an open-loop flight, else first.
+
+    A ``constant`` policy without ``halt`` is flown by ``Simulator.fly_constant``: every step's dynamics,
+    then all views in one render, the same observations bit for bit (``observe`` then sees them after
+    the flight, in order); if a body diverges there, the flight is flown again step by step, guarded."""
     unknown = set(keep) - set(_STATE_FIELDS) - set(_OBSERVATION_FIELDS)
     if unknown:
         fields = _OBSERVATION_FIELDS + _STATE_FIELDS
         raise ValueError(f"keep: unknown field(s) {sorted(unknown)}; any of {fields}")
+    if isinstance(policy, Constant) and halt is None:
+        with torch.no_grad():
+            seen = sim.fly_constant(start.rotation, start.position, policy.a, policy.b, steps,
+                                    omega=start.omega, v=start.v, nearness=nearness,
+                                    limits=(MAX_OMEGA, MAX_V), alongside=alongside)  # fmt: skip
+        if seen is not None:
+            return _flight_of(seen, keep, observe)
+    if alongside is not None:
+        alongside()
     records: dict[str, list[torch.Tensor]] = {name: [] for name in keep}
     with torch.no_grad():
         obs = sim.reset(start.rotation, start.position, omega=start.omega, v=start.v, nearness=nearness)
@@ -133,6 +160,20 @@ def fly(
                 observe(t, obs)
     records = {name: torch.stack(values) for name, values in records.items()}
     return Flight(records, diverged, halted, obs)
+
+
+def _flight_of(seen: list[Observation], keep: tuple[str, ...], observe) -> Flight:
+    """The Flight of observations t = 0..steps of a flight in which nothing diverged or halted."""
+    with torch.no_grad():
+        if observe is not None:
+            for t, obs in enumerate(seen):
+                observe(t, obs)
+        records = {
+            name: torch.stack([getattr(o.state if name in _STATE_FIELDS else o, name) for o in seen[1:]])
+            for name in keep
+        }
+    none = torch.zeros(seen[0].y.shape[0], dtype=torch.bool, device=seen[0].y.device)
+    return Flight(records, none, none.clone(), seen[-1])
 
 
 def guarded_step(sim: Simulator, a, b, diverged: torch.Tensor, nearness: bool = False):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -15,6 +16,7 @@ from hebbvision.eye import Eye
 __all__ = [
     "DivisiveAdaptation",
     "IdentityFilter",
+    "Lighting",
     "LogNormalFilter",
     "LowPassFilter",
     "acceptance_subrays",
@@ -221,6 +223,22 @@ class DivisiveAdaptation(torch.nn.Module):
             self.reset(y)
         self._mean = self.a * self._mean + (1.0 - self.a) * self._image_mean(y)
         return self.level * y / self._mean
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """A global change of the scene's illumination: luminance ``(gain + ramp t) y + offset`` (clamped at
+    0), t the time since the bodies' reset, s. The default is the world as rendered."""
+
+    gain: float = 1.0
+    offset: float = 0.0
+    ramp: float = 0.0
+    """Change of the gain per second during a run (a slow change of the light in flight)."""
+
+    def apply(self, y: torch.Tensor, t: float) -> torch.Tensor:
+        if (self.gain, self.offset, self.ramp) == (1.0, 0.0, 0.0):
+            return y
+        return ((self.gain + self.ramp * t) * y + self.offset).clamp_min(0.0)
 
 
 # ---------------------------------------------------------------------------------------------------

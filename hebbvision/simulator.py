@@ -14,16 +14,18 @@ finite difference ``(y(t) - y(t - dt)) / dt`` of what the eye reports.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
 
 from .config import Config
-from .dynamics import BodyParams, BodyState, RigidBody
+from .dynamics import BodyParams, BodyState, NonFiniteStateError, RigidBody
 from .eye import Eye, fibonacci
 from .eye_faults import eye_from_config
 from .geometry import matrix_to_quat, random_rotations
-from .optics import DivisiveAdaptation, make_filter, quantize_8bit, shot_noise
+from .optics import DivisiveAdaptation, Lighting, make_filter, quantize_8bit, shot_noise
 from .render.renderer import make_renderer
 from .scenes import World, world_from_config
 
@@ -58,22 +60,6 @@ class Goal:
     mu: torch.Tensor
     rotation: torch.Tensor
     position: torch.Tensor
-
-
-@dataclass(frozen=True)
-class Lighting:
-    """A global change of the scene's illumination: luminance ``(gain + ramp t) y + offset`` (clamped at
-    0), t the time since the bodies' reset, s. The default is the world as rendered."""
-
-    gain: float = 1.0
-    offset: float = 0.0
-    ramp: float = 0.0
-    """Change of the gain per second during a run (a slow change of the light in flight)."""
-
-    def apply(self, y: torch.Tensor, t: float) -> torch.Tensor:
-        if (self.gain, self.offset, self.ramp) == (1.0, 0.0, 0.0):
-            return y
-        return ((self.gain + self.ramp * t) * y + self.offset).clamp_min(0.0)
 
 
 class Simulator:
@@ -258,10 +244,8 @@ class Simulator:
         self.state = self._start_state(rotation, position, omega, v)
         self._held = self._seen_held = None
         y, mu = self._render(nearness)
-        self._steps = 0
-        self._filter, self._adaptation = self._new_filter(), self._new_adaptation()  # start at steady state
-        self._y = self._report(y)
-        return Observation(self._y, torch.zeros_like(self._y), mu, self.state)
+        y = self._first_image(y)
+        return Observation(y, torch.zeros_like(y), mu, self.state)
 
     def reset_bodies(
         self,
@@ -309,20 +293,82 @@ class Simulator:
             raise RuntimeError("call reset(rotation, position) before step()")
         a, b = a.to(self.device, self.dtype), b.to(self.device, self.dtype)
         before = self.state
-        if self.cfg.dynamics.order == "second":
-            self.state = self.body.step(self.state, a, b)
-        else:
-            self.state = self.body.step_velocity(self.state, a, b)
+        self.state = self._advance(self.state, a, b)
         if self._held is not None:  # held bodies stay exactly where they were stopped, whatever the command
             held = self._held[:, None]
             self.state = BodyState(*(torch.where(held, getattr(before, k), getattr(self.state, k))
                                      for k in ("q", "p", "omega", "v")))  # fmt: skip
         rendered, mu = self._render(nearness)
+        return Observation(*self._next_image(rendered), mu, self.state)
+
+    def _advance(self, state: BodyState, a: torch.Tensor, b: torch.Tensor) -> BodyState:
+        """One dt of the dynamics (dynamics.order: torque and force, or commanded velocities)."""
+        if self.cfg.dynamics.order == "second":
+            return self.body.step(state, a, b)
+        return self.body.step_velocity(state, a, b)
+
+    def _first_image(self, rendered: torch.Tensor) -> torch.Tensor:
+        """(B, n) the reset's view -> what the eye reports; the filters start at their steady state."""
+        self._steps = 0
+        self._filter, self._adaptation = self._new_filter(), self._new_adaptation()
+        self._y = self._report(rendered)
+        return self._y
+
+    def _next_image(self, rendered: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, n) a step's view -> y, y_dot (B, n) the eye reports, y_dot the finite difference over dt."""
         self._steps += 1
         y = self._report(rendered)
         y_dot = (y - self._y) / self.dt
         self._y = y
-        return Observation(y, y_dot, mu, self.state)
+        return y, y_dot
+
+    def fly_constant(
+        self,
+        rotation: torch.Tensor,
+        position: torch.Tensor,
+        a: torch.Tensor,
+        b: torch.Tensor,
+        steps: int,
+        *,
+        omega: torch.Tensor | None = None,
+        v: torch.Tensor | None = None,
+        nearness: bool = True,
+        limits: tuple[float, float] = (math.inf, math.inf),
+        alongside: Callable[[], object] | None = None,
+    ) -> list[Observation] | None:
+        """(B, 3, 3), (B, 3) start poses, constant commands (B, 3), (B, 3) -> the Observations t = 0..steps
+        of ``reset`` then ``steps`` x ``step(a, b)``, bit for bit (the simulator left as they leave it).
+        Open-loop commands do not depend on the images: all dynamics first, then the (steps + 1) B views
+        in one render (one worker job, no serial gaps), during which ``alongside()`` runs. None, the
+        simulator untouched, if a command or state is not finite or a body's |omega| or |v| exceeds
+        ``limits`` (rad/s, m/s): fly step by step then, under guards that stop such bodies."""
+        a, b = a.to(self.device, self.dtype), b.to(self.device, self.dtype)
+        if not bool(torch.isfinite(a).all() & torch.isfinite(b).all()):
+            return None
+        states = [self._start_state(rotation, position, omega, v)]
+        try:
+            for _ in range(steps):
+                states.append(self._advance(states[-1], a, b))
+        except NonFiniteStateError:
+            return None
+        fast = [(s.omega.norm(dim=-1) > limits[0]) | (s.v.norm(dim=-1) > limits[1]) for s in states[1:]]
+        if fast and bool(torch.stack(fast).any()):
+            return None
+        count, bodies = len(states), len(states[0].p)
+        view = self.renderer.render(
+            torch.cat([s.rotation for s in states]), torch.cat([s.p for s in states]), nearness, alongside
+        )
+        ys, mus = view.y.reshape(count, bodies, -1), view.mu.reshape(count, bodies, -1)
+        # from here what reset and step do with each view
+        self.state, self._held, self._seen_held = states[0], None, None
+        y = self._first_image(ys[0])
+        out = [Observation(y, torch.zeros_like(y), mus[0], states[0])]
+        for t in range(1, count):
+            self.state = states[t]
+            out.append(Observation(*self._next_image(ys[t]), mus[t], states[t]))
+        self._view = (ys[-1], mus[-1], nearness)
+        self.views_cast += count * bodies
+        return out
 
     def stop(self, bodies: torch.Tensor, before: BodyState | None = None) -> None:
         """Bring ``bodies`` (B,) bool to rest: where they are, or at their pose in the state ``before``

@@ -152,6 +152,37 @@ def test_resume_continues_the_running_sums_exactly(tmp_path):
     sim2.close()
 
 
+def test_a_deferred_update_gives_the_sums_of_an_immediate_one_and_survives_a_ctrl_c(monkeypatch):
+    """``learn`` leaves the update pending (done during the next flight's render, or when the sums are
+    read): the same sums, bit for bit, as updating at once; a Ctrl-C while its products are computed
+    changes no sum and leaves the batch pending."""
+    cfg = load_config("configs/smoke.yaml", TINY)
+    with Simulator(cfg) as sim:
+        boot = Bootstrapper(cfg, sim)
+        direct = HebbianAccumulator(sim.eye.n, cfg.bootstrap.decay)
+        for j in boot.remaining_batches()[:3]:
+            ep = boot.fly(j)  # folds the previous batch alongside its render
+            boot.learn(j, ep)
+            torque, force = (ep.signal, None) if ep.kind == "torque" else (None, ep.signal)
+            direct.update(ep.y, ep.y_dot, torque=torque, force=force, weight=sim.dt)
+        assert boot._pending is not None
+        before = {k: v.clone() for k, v in boot._acc.state_dict().items()}
+
+        def interrupted(*args, **kwargs):
+            raise KeyboardInterrupt
+
+        monkeypatch.setattr(boot._acc, "batch_sums", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            boot.fold_pending()
+        monkeypatch.undo()
+        assert boot._pending is not None
+        for key, value in boot._acc.state_dict().items():
+            assert torch.equal(value, before[key]), key
+        for key, value in direct.state_dict().items():  # reading the sums folds the pending batch, once
+            assert torch.equal(boot.acc.state_dict()[key], value), key
+        assert boot._pending is None
+
+
 def test_checkpoint_errors_name_the_problem(tmp_path):
     with pytest.raises(CheckpointError, match="no such checkpoint"):
         load_checkpoint(tmp_path / "missing.safetensors")

@@ -65,6 +65,27 @@ def test_every_process_runs_the_job_and_the_chunks_are_shared_out(pool):
     assert sorted(k for r in pool.run(_take_chunks, "owners", 5000)[1:] for k in r[2]) == list(range(5000))
 
 
+def test_alongside_runs_once_here_while_the_workers_take_the_chunks(pool):
+    buf = pool.block("owners", 8 * 64)
+    calls = []
+
+    def alongside():  # the workers have the job already: they claim chunks while this runs
+        calls.append(os.getpid())
+        deadline = time.monotonic() + 10
+        while pool.counter.value < 64 and time.monotonic() < deadline:
+            time.sleep(0.01)
+
+    here = {"total": -1.0, "pid": os.getpid()}
+    results = pool.run(_take_chunks, "owners", 64, local=here, alongside=alongside)
+    assert calls == [os.getpid()]
+    assert results[0][2] == []  # nothing was left for this process after its other work
+    assert sorted(k for r in results[1:] for k in r[2]) == list(range(64))
+    del buf
+    with pytest.raises(ZeroDivisionError):
+        pool.run(_take_chunks, "owners", 64, alongside=lambda: 1 / 0)
+    assert pool.closed  # its workers were mid-job: the pool is not reused
+
+
 def test_a_failing_job_raises_and_closes_the_pool(pool):
     with pytest.raises(RuntimeError, match=r"test-pool: worker . failed:(.|\n)*ValueError: boom"):
         pool.run(_fail, None)

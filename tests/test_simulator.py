@@ -5,6 +5,7 @@ import torch
 from conftest import cast_every_body
 
 from hebbvision import NonFiniteStateError, load_config
+from hebbvision.episodes import MAX_OMEGA, MAX_V, Start, constant, fly
 from hebbvision.geometry import rotation_distance
 from hebbvision.simulator import Simulator
 
@@ -166,3 +167,49 @@ def test_the_previous_world_keeps_its_renderer_and_older_ones_are_closed(monkeyp
         s.set_world(b)  # b was the previous world: its renderer again, rendering the same
         assert s.renderer is rend_b
         torch.testing.assert_close(s.reset(*poses).y, y_b, rtol=0, atol=0)
+
+
+def _flown(sim, r, p, policy, keep):
+    """fly() 5 steps -> (flight, [(t, obs)] seen, alongside calls, views cast, final state, last y)."""
+    seen, calls, cast_before = [], [], sim.views_cast
+    flight = fly(sim, Start(r, p), 5, policy, keep=keep, nearness=True,
+                 observe=lambda t, obs: seen.append((t, obs)), alongside=lambda: calls.append(1))  # fmt: skip
+    return flight, seen, calls, sim.views_cast - cast_before, sim.state, sim._y.clone()
+
+
+@pytest.mark.parametrize("backend", ["embree", "embree-mp"])
+def test_an_open_loop_flight_renders_at_once_and_matches_step_by_step(backend):
+    """``fly`` with a constant policy (``Simulator.fly_constant``: dynamics first, one render) gives the
+    observations, records, final state and view count of the step-by-step loop, bit for bit."""
+    options = ["--render.backend", backend, "--optics.subrays", "2", "--render.workers", "1"]
+    cfg = load_config("configs/smoke.yaml", options)
+    with Simulator(cfg) as sim:
+        gen = torch.Generator().manual_seed(3)
+        r, p = sim.random_free_poses(6, gen)
+        tau = 3 * cfg.bootstrap.torque_std * torch.randn(6, 3, generator=gen)  # a bootstrap batch's commands
+        f = 3 * cfg.bootstrap.force_std * torch.randn(6, 3, generator=gen)
+        keep = ("y", "y_dot", "mu", "omega", "v", "rotation", "p")
+        fast = _flown(sim, r, p, constant(tau, f), keep)
+        slow = _flown(sim, r, p, lambda obs: (tau, f), keep)  # a plain function: the stepped loop
+        assert not fast[0].diverged.any() and not slow[0].diverged.any()  # so the fast path was taken
+        for name in keep:
+            assert torch.equal(fast[0].records[name], slow[0].records[name]), name
+        assert [t for t, _ in fast[1]] == [t for t, _ in slow[1]] == list(range(6))
+        for (_, a), (_, b) in zip(fast[1], slow[1]):
+            assert torch.equal(a.y, b.y) and torch.equal(a.y_dot, b.y_dot) and torch.equal(a.mu, b.mu)
+        assert fast[2] == slow[2] == [1] and fast[3] == slow[3] == 36
+        assert torch.equal(fast[4].q, slow[4].q) and torch.equal(fast[5], slow[5])
+        assert not torch.equal(fast[0].records["p"][-1], fast[0].records["p"][0])  # the bodies moved
+
+
+def test_an_open_loop_flight_that_runs_away_is_flown_again_step_by_step(sim):
+    """A body whose speed runs away: ``fly_constant`` declines (the simulator untouched) and ``fly``
+    flies step by step, whose guards stop and mark it, as for any policy."""
+    r, p = sim.random_free_poses(3, torch.Generator().manual_seed(4))
+    tau = torch.zeros(3, 3)
+    tau[1, 0] = 1e9  # spins past MAX_OMEGA within a step
+    assert sim.fly_constant(r, p, tau, torch.zeros(3, 3), 3, limits=(MAX_OMEGA, MAX_V)) is None
+    flights = [fly(sim, Start(r, p), 3, policy, keep=("y",)) for policy in
+               (constant(tau, torch.zeros(3, 3)), lambda obs: (tau, torch.zeros(3, 3)))]  # fmt: skip
+    assert flights[0].diverged.tolist() == flights[1].diverged.tolist() == [False, True, False]
+    assert torch.equal(flights[0].records["y"], flights[1].records["y"])

@@ -17,6 +17,7 @@ from ..config import Config, ConfigError
 from ..control import TensorController, learned_controller
 from ..dynamics import BodyParams, BodyState, RigidBody
 from ..episodes import Start, constant, fly
+from ..interrupts import deferred_interrupts
 from ..simulator import Simulator
 from .calibration import Reservoir
 from .forming import form_tensors, prop9_correlations
@@ -92,7 +93,8 @@ class Bootstrapper:
         self.plan = Plan.from_config(cfg)
         self.total_batches = self.plan.total
         self.worlds = EpisodeWorlds(cfg, sim.world)
-        self.acc = HebbianAccumulator(sim.eye.n, cfg.bootstrap.decay) if accumulate else None
+        self._acc = HebbianAccumulator(sim.eye.n, cfg.bootstrap.decay) if accumulate else None
+        self._pending: Episodes | None = None  # a learned batch whose update is not yet in the sums
         cap = cfg.bootstrap.calibration_samples
         self.reservoirs = {"torque": Reservoir(cap, sim.eye.n), "force": Reservoir(cap, sim.eye.n)}
         # the agent's model of its own body: predicts its velocity from its commands (efference copy)
@@ -101,11 +103,30 @@ class Bootstrapper:
         self.next_batch = 0
         self.episodes_done = 0
 
+    @property
+    def acc(self) -> HebbianAccumulator | None:
+        """The Hebbian sums, with every batch given to ``learn`` so far in them."""
+        self.fold_pending()
+        return self._acc
+
+    def fold_pending(self) -> None:
+        """Add the pending batch's sums: computed first (a Ctrl-C there changes nothing and leaves the
+        batch pending), then folded with Ctrl-C held back, so the sums never hold part of a batch."""
+        if self._pending is None:
+            return
+        ep = self._pending
+        torque, force = (ep.signal, None) if ep.kind == "torque" else (None, ep.signal)
+        sums = self._acc.batch_sums(ep.y, ep.y_dot, torque=torque, force=force)
+        with deferred_interrupts():
+            self._acc.add(sums, weight=self.sim.dt)
+            self._pending = None
+
     # ---- one batch ---------------------------------------------------------------------------------
     def fly(self, j: int) -> Episodes:
         """Fly batch j's episodes (its world, poses and commands from its generator alone) and fill the
         calibration reservoir; returns every step's samples. Shared by Hebbian and backprop learning, so
-        both see exactly the same data at equal episodes."""
+        both see exactly the same data at equal episodes. The previous batch's Hebbian update, if still
+        pending (``learn``), is done while the workers render this batch."""
         cfg, sim, b = self.cfg, self.sim, self.cfg.bootstrap
         kind, index = self.plan.kind(j)
         sim.set_world(self.worlds.world(kind, index))
@@ -131,7 +152,9 @@ class Bootstrapper:
 
         sensed = "omega" if kind == "torque" else "v"
         keep = ("y", "y_dot", sensed) if b.remark2 else ("y", "y_dot")
-        flight = fly(sim, Start(r, p), steps, constant(tau, force), keep=keep, observe=observe)
+        pending = self.fold_pending if self._pending is not None else None
+        flight = fly(sim, Start(r, p), steps, constant(tau, force), keep=keep, observe=observe,
+                     alongside=pending)  # fmt: skip
         if bool(flight.diverged.any()):
             raise ConfigError(
                 f"bootstrap: {int(flight.diverged.sum())} of {size} {kind} episodes of batch {j} diverged "
@@ -144,14 +167,11 @@ class Bootstrapper:
         return Episodes(kind, size, y, y_dot, signal, std)
 
     def learn(self, j: int, ep: Episodes) -> dict[str, float]:
-        """The Hebbian update of one flown batch (Algorithm 1, steps 2-4)."""
-        self.acc.update(
-            ep.y,
-            ep.y_dot,
-            torque=ep.signal if ep.kind == "torque" else None,
-            force=ep.signal if ep.kind == "force" else None,
-            weight=self.sim.dt,
-        )
+        """The Hebbian update of one flown batch (Algorithm 1, steps 2-4), deferred: it is done while the
+        next batch's views render (``fly``), or as soon as the sums are read (``acc``), whichever comes
+        first; the same sums, bit for bit, as an update done here."""
+        self.fold_pending()  # at most one batch pending
+        self._pending = ep
         self.episodes_done += ep.episodes
         self.next_batch = j + self.world_size
         return {}
@@ -201,7 +221,8 @@ class Bootstrapper:
         return data, {"samples": samples}
 
     def load_state(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
-        self.acc.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("acc.")})
+        self._pending = None  # the checkpoint's sums replace whatever was learned here
+        self._acc.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("acc.")})
         for kind, res in self.reservoirs.items():
             prefix = f"reservoir.{kind}."
             res.load({k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)})

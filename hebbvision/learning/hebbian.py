@@ -90,24 +90,35 @@ class HebbianAccumulator(nn.Module):
         """Add S samples (S, n) images and image motion with their commands (S, 3), each of ``weight``
         (the step dt: the sums are then the time integrals of Algorithm 1). Pass all steps of a batch
         at once: one large float32 product, folded into the float64 sums once."""
+        self.add(self.batch_sums(y, y_dot, torque, force), weight)
 
-        def fold(total: torch.Tensor, batch: torch.Tensor) -> None:
+    @torch.no_grad()
+    def batch_sums(
+        self,
+        y: torch.Tensor,
+        y_dot: torch.Tensor,
+        torque: torch.Tensor | None = None,
+        force: torch.Tensor | None = None,
+    ) -> dict[str, torch.Tensor]:
+        """The sums of one batch of samples (see ``update``) by buffer name, the buffers untouched: the
+        costly part of an update, which may be cut short (Ctrl-C) without harm."""
+        count = torch.tensor(float(y.shape[0]), dtype=torch.float64)
+        sums = {}
+        if torque is not None:
+            sums.update(M_sum=self.correlation(torque, y_dot, y), My_sum=y_dot.T @ torque, M_weight=count)
+        if force is not None:
+            sums.update(N_sum=self.correlation(force, y_dot, y), Ny_sum=y_dot.T @ force, N_weight=count)
+        sums.update(y_sum=y.sum(0), yy_sum=self_gram(y), y_weight=count)
+        return sums
+
+    @torch.no_grad()
+    def add(self, sums: dict[str, torch.Tensor], weight: float = 1.0) -> None:
+        """Fold ``batch_sums`` into the float64 buffers, each sample of ``weight`` (after the decay)."""
+        for name, batch in sums.items():
+            total = getattr(self, name)
             if self.decay != 1.0:  # a full pass over a 47 MB buffer: skip it for plain means
                 total.mul_(self.decay)
             total.add_(batch, alpha=weight)  # float32 into float64: exact, and no 47 MB temporary
-
-        count = torch.tensor(float(y.shape[0]), dtype=torch.float64)
-        if torque is not None:
-            fold(self.M_sum, self.correlation(torque, y_dot, y))
-            fold(self.My_sum, y_dot.T @ torque)
-            fold(self.M_weight, count)
-        if force is not None:
-            fold(self.N_sum, self.correlation(force, y_dot, y))
-            fold(self.Ny_sum, y_dot.T @ force)
-            fold(self.N_weight, count)
-        fold(self.y_sum, y.sum(0))
-        fold(self.yy_sum, self_gram(y))
-        fold(self.y_weight, count)
 
     # ---- the means ---------------------------------------------------------------------------------
     def M(self, centered: bool = True) -> torch.Tensor:

@@ -140,6 +140,7 @@ def _shared_flights(cfg, sim, budgets, score, record, bar) -> None:
         ep = boot.fly(j)
         t1 = time.perf_counter()
         boot.learn(j, ep)
+        boot.fold_pending()  # now, not during the next flight: this clock is the Hebbian update's
         t2 = time.perf_counter()
         logs.update(model.learn(j, ep))
         t3 = time.perf_counter()

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -93,10 +94,18 @@ class RendererBase:
         hits = self.caster.cast(origins, world_dirs, max_distance)
         return hits.reshape(lead), world_dirs.reshape((*lead, 3))
 
-    def render(self, rotation: torch.Tensor, position: torch.Tensor, nearness: bool = True) -> View:
+    def render(
+        self,
+        rotation: torch.Tensor,
+        position: torch.Tensor,
+        nearness: bool = True,
+        alongside: Callable[[], object] | None = None,
+    ) -> View:
         """(B, 3, 3) r_world_body, (B, 3) positions (world, m) -> View (B, n).
 
         ``nearness=False`` skips the extra axis rays when K > 1 and mu is not needed (mu is then NaN).
+        ``alongside()``: the caller's other work, done while this render's worker processes cast (by a
+        renderer that has some; otherwise first).
         """
         raise NotImplementedError
 

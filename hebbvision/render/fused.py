@@ -101,24 +101,30 @@ class FusedEyeRenderer(RendererBase):
         directions, weights, axes = np32(self.subray_directions), np32(self.subray_weights), np32(self.axes)
         return EyeRays(directions, weights, np32(fp), axes, tables)
 
-    def render(self, rotation: torch.Tensor, position: torch.Tensor, nearness: bool = True) -> View:
+    def render(
+        self, rotation: torch.Tensor, position: torch.Tensor, nearness: bool = True, alongside=None
+    ) -> View:
         """(B, 3, 3) r_world_body, (B, 3) positions (world, m) -> View (B, n).
 
         ``nearness=False`` skips the extra axis rays when K > 1 and mu is not needed (mu is then NaN).
+        ``alongside()``: the caller's other work, done here while the workers render (then this process
+        renders what is left), or first where there are no workers.
         """
         # numpy, not torch, on the way in and out: the arrays are small, and torch's OpenMP threads
         # spin after a parallel op and take the core a worker needs (see embree_backend.py)
         poses = pose_rows(rotation.detach().cpu().numpy(), position.detach().cpu().numpy())
-        out = self.render_views(poses, nearness)
+        out = self.render_views(poses, nearness, alongside)
         y, mu, distance = (torch.from_numpy(a).to(self.dtype) for a in (out.y, out.mu, out.distance))
         return View(y=y, mu=mu, distance=distance)
 
-    def render_views(self, poses: np.ndarray, nearness: bool = True) -> ViewArrays:
+    def render_views(self, poses: np.ndarray, nearness: bool = True, alongside=None) -> ViewArrays:
         """(B, 12) float32 poses (``views.pose_rows``) -> fresh ViewArrays (B, n): every process of the
-        caster renders whole chunks of bodies, this one among them."""
+        caster renders whole chunks of bodies, this one among them (after ``alongside()``, if given)."""
         er, bodies = self.eye_rays, len(poses)
         pool = self.caster.pool_for(bodies * er.n * er.subrays)
         if pool is None:
+            if alongside is not None:
+                alongside()
             return render_views(state_scene(self._local), er, poses, nearness, self._local["scratch"])
         if self._eye_pool is not pool:  # a new pool (first call, or restarted after a failure)
             pool.put("eye", er)
@@ -127,7 +133,7 @@ class FusedEyeRenderer(RendererBase):
         shared[:] = poses
         processes = len(pool.procs) + 1
         bounds = body_bounds(bodies, er.chunk_bodies(bodies, processes), processes)
-        pool.run(_render_job, "render", bodies, bounds, nearness, local=self._local)
+        pool.run(_render_job, "render", bodies, bounds, nearness, local=self._local, alongside=alongside)
         # copies, because the shared block is overwritten by the next render
         return ViewArrays(out.y.copy(), out.distance.copy(), out.mu.copy())
 

@@ -186,14 +186,25 @@ class WorkerPool:
             block = self._blocks[role] = shared_memory.SharedMemory(create=True, size=size)
         return block.buf
 
-    def run(self, fn: Callable, role: str | None, *args, local: dict | None = None) -> list:
+    def run(
+        self,
+        fn: Callable,
+        role: str | None,
+        *args,
+        local: dict | None = None,
+        alongside: Callable[[], object] | None = None,
+    ) -> list:
         """Job ``fn(state, buf, counter, *args)`` in every worker and, with state ``local``, here too;
-        returns the results, this process's first (None without ``local``). Closes the pool on failure."""
+        returns the results, this process's first (None without ``local``). ``alongside()``: other work
+        this process does first, while the workers have started (it then takes what work items are left).
+        Closes the pool on failure."""
         self.counter.value = 0
         block = None if role is None else self._blocks[role]
         name, buf = (None, None) if block is None else (block.name, block.buf)
         try:
             self._send_all((fn, role, name, args))
+            if alongside is not None:
+                alongside()
             mine = None if local is None else fn(local, buf, self.counter, *args)
             return [mine, *self._wait_all("done")]
         except BaseException:

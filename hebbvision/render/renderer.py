@@ -28,11 +28,16 @@ class EyeRenderer(RendererBase):
         super().__init__(world, eye, *args, **kwargs)
         self.shader = LuminanceShader(world, self.device, self.dtype)
 
-    def render(self, rotation: torch.Tensor, position: torch.Tensor, nearness: bool = True) -> View:
+    def render(
+        self, rotation: torch.Tensor, position: torch.Tensor, nearness: bool = True, alongside=None
+    ) -> View:
         """(B, 3, 3) r_world_body, (B, 3) positions (world, m) -> View (B, n).
 
         ``nearness=False`` skips the extra axis rays when K > 1 and mu is not needed (mu is then NaN).
+        ``alongside()`` is run first (this renderer has no workers to overlap it with).
         """
+        if alongside is not None:
+            alongside()
         hits, dirs = self._cast(rotation, position, self.subray_directions)  # (B, n, K)
         lum = self.shader(hits, dirs, self.footprint)
         y = (lum.to(self.dtype) * self.subray_weights).sum(-1)
