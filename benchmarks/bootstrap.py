@@ -24,11 +24,11 @@ import time
 
 import numpy as np
 import torch
+from scipy.linalg import blas
 
 from hebbvision import load_config
 from hebbvision.config import with_subrays
 from hebbvision.learning import Bootstrapper
-from hebbvision.learning.hebbian import gram
 from hebbvision.render.embree_backend import build_scene
 from hebbvision.simulator import Simulator
 
@@ -54,15 +54,17 @@ class RawReference:
 
 
 def matmul_flops(n: int, samples: int) -> float:
-    """FLOP/s of the Hebbian correlation's product as the accumulator computes it (``gram``, OpenBLAS on
-    the CPU), (3n x S) @ (S x n), best of 3."""
-    a, b = torch.rand(samples, 3 * n), torch.rand(samples, n)
-    gram(a, b)
+    """FLOP/s of the Hebbian correlation's product, (3n x S) @ (S x n), on all cores: the best of torch's
+    matmul and the OpenBLAS sgemm the accumulator calls (``learning.hebbian.gram``), best of 3 each."""
+    ta, tb = torch.rand(samples, 3 * n), torch.rand(samples, n)
+    a, b = ta.numpy(), tb.numpy()
     best = float("inf")
-    for _ in range(3):
-        start = time.perf_counter()
-        gram(a, b)
-        best = min(best, time.perf_counter() - start)
+    for product in (lambda: ta.T @ tb, lambda: blas.sgemm(1.0, b.T, a.T, trans_b=1)):
+        product()
+        for _ in range(3):
+            start = time.perf_counter()
+            product()
+            best = min(best, time.perf_counter() - start)
     return 2 * 3 * n * n * samples / best
 
 
