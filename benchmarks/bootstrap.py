@@ -24,6 +24,7 @@ import time
 
 import numpy as np
 import torch
+from render import raw_rays
 from scipy.linalg import blas
 
 from hebbvision import load_config
@@ -44,9 +45,7 @@ class RawReference:
         scene = self._scenes.get(id(world))
         if scene is None:
             scene = self._scenes[id(world)] = build_scene(world.vertices, world.faces)
-        dirs = torch.einsum("bij,nkj->bnki", state.rotation, sim.renderer.subray_directions)
-        o = state.p[:, None, None, :].expand_as(dirs)
-        o, d = (np.ascontiguousarray(x.reshape(-1, 3).numpy(), np.float32) for x in (o, dirs))
+        o, d = raw_rays(sim.renderer.subray_directions, state.rotation, state.p)
         scene.run(o, d, output=1)  # warm: caches, page faults of the output arrays
         start = time.perf_counter()
         scene.run(o, d, output=1)
@@ -83,7 +82,7 @@ def main() -> None:
     n, k = sim.eye.n, sim.renderer.subrays
     gemm = matmul_flops(n, cfg.sim.batch_size * steps)
     reference = RawReference()
-    batches = []  # (seconds, episodes, raw rays/s, kind) per batch
+    batches = []  # (seconds, episodes, raw rays/s, in the main world) per batch
     for j in boot.remaining_batches():  # fly and learn, as the train program's loop does
         done, start = boot.episodes_done, time.perf_counter()
         boot.learn(j, boot.fly(j))

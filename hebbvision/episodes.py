@@ -122,18 +122,15 @@ def fly(
     step). ``nearness``: render the true nearness mu (else NaN when K > 1). ``alongside()``: other work
     of the caller's, run once: while the workers render an open-loop flight, else first.
 
-    A ``constant`` policy without ``halt`` is flown by ``Simulator.fly_constant``: every step's dynamics,
+    A ``constant`` policy without ``halt`` is flown open loop (``_open_loop``): every step's dynamics,
     then all views in one render, the same observations bit for bit (``observe`` then sees them after
-    the flight, in order); if a body diverges there, the flight is flown again step by step, guarded."""
+    the flight, in order); if a body diverges there, the flight is flown step by step, guarded."""
     unknown = set(keep) - set(_STATE_FIELDS) - set(_OBSERVATION_FIELDS)
     if unknown:
         fields = _OBSERVATION_FIELDS + _STATE_FIELDS
         raise ValueError(f"keep: unknown field(s) {sorted(unknown)}; any of {fields}")
     if isinstance(policy, Constant) and halt is None:
-        with torch.no_grad():
-            seen = sim.fly_constant(start.rotation, start.position, policy.a, policy.b, steps,
-                                    omega=start.omega, v=start.v, nearness=nearness,
-                                    limits=(MAX_OMEGA, MAX_V), alongside=alongside)  # fmt: skip
+        seen = _open_loop(sim, start, steps, policy, nearness, alongside)
         if seen is not None:
             return _flight_of(seen, keep, observe)
     if alongside is not None:
@@ -162,6 +159,34 @@ def fly(
     return Flight(records, diverged, halted, obs)
 
 
+@torch.no_grad()
+def _open_loop(sim: Simulator, start: Start, steps: int, policy: Constant, nearness: bool, alongside):
+    """The Observations t = 0..steps of a constant policy's flight, dynamics first then one render; None,
+    the simulator untouched, where a guard would fire (a command or state not finite, a runaway)."""
+    a, b = policy.a.to(sim.device, sim.dtype), policy.b.to(sim.device, sim.dtype)
+    if not bool(_finite_commands(a, b).all()):
+        return None
+    try:
+        states = sim.constant_trajectory(
+            start.rotation, start.position, a, b, steps, omega=start.omega, v=start.v
+        )
+    except NonFiniteStateError:
+        return None
+    if steps and bool(torch.stack([_runaway(s) for s in states[1:]]).any()):
+        return None
+    return sim.fly_states(states, nearness, alongside)
+
+
+def _finite_commands(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(B, 3), (B, 3) commands -> (B,) bool: both finite."""
+    return torch.isfinite(a).all(-1) & torch.isfinite(b).all(-1)
+
+
+def _runaway(state) -> torch.Tensor:
+    """(B,) bool: the body spins faster than MAX_OMEGA or moves faster than MAX_V."""
+    return (state.omega.norm(dim=-1) > MAX_OMEGA) | (state.v.norm(dim=-1) > MAX_V)
+
+
 def _flight_of(seen: list[Observation], keep: tuple[str, ...], observe) -> Flight:
     """The Flight of observations t = 0..steps of a flight in which nothing diverged or halted."""
     with torch.no_grad():
@@ -179,7 +204,7 @@ def _flight_of(seen: list[Observation], keep: tuple[str, ...], observe) -> Fligh
 def guarded_step(sim: Simulator, a, b, diverged: torch.Tensor, nearness: bool = False):
     """One simulator step with the divergence guards (module docstring): commands (B, 3), (B, 3); the
     bodies already ``diverged`` (B,) bool get zero commands. -> (obs, diverged so far)."""
-    bad = ~(torch.isfinite(a).all(-1) & torch.isfinite(b).all(-1))
+    bad = ~_finite_commands(a, b)
     diverged, before = diverged | bad, sim.state
     for _ in range(3):
         a = torch.where(diverged[:, None], 0.0, a)
@@ -194,8 +219,7 @@ def guarded_step(sim: Simulator, a, b, diverged: torch.Tensor, nearness: bool = 
             sim.stop(diverged)
     else:
         raise RuntimeError("the simulator kept producing non-finite states after stopping the bad bodies")
-    s = obs.state
-    runaway = (s.omega.norm(dim=-1) > MAX_OMEGA) | (s.v.norm(dim=-1) > MAX_V)
+    runaway = _runaway(obs.state)
     # unconditionally (a no-op for the usual all-False mask): no host round trip in the step
     sim.stop(runaway & ~diverged, before)
     return Observation(obs.y, obs.y_dot, obs.mu, sim.state), diverged | runaway

@@ -14,14 +14,13 @@ finite difference ``(y(t) - y(t - dt)) / dt`` of what the eye reports.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
 
 from .config import Config
-from .dynamics import BodyParams, BodyState, NonFiniteStateError, RigidBody
+from .dynamics import BodyParams, BodyState, RigidBody
 from .eye import Eye, fibonacci
 from .eye_faults import eye_from_config
 from .geometry import matrix_to_quat, random_rotations
@@ -322,7 +321,7 @@ class Simulator:
         self._y = y
         return y, y_dot
 
-    def fly_constant(
+    def constant_trajectory(
         self,
         rotation: torch.Tensor,
         position: torch.Tensor,
@@ -332,28 +331,24 @@ class Simulator:
         *,
         omega: torch.Tensor | None = None,
         v: torch.Tensor | None = None,
-        nearness: bool = True,
-        limits: tuple[float, float] = (math.inf, math.inf),
-        alongside: Callable[[], object] | None = None,
-    ) -> list[Observation] | None:
-        """(B, 3, 3), (B, 3) start poses, constant commands (B, 3), (B, 3) -> the Observations t = 0..steps
-        of ``reset`` then ``steps`` x ``step(a, b)``, bit for bit (the simulator left as they leave it).
-        Open-loop commands do not depend on the images: all dynamics first, then the (steps + 1) B views
-        in one render (one worker job, no serial gaps), during which ``alongside()`` runs. None, the
-        simulator untouched, if a command or state is not finite or a body's |omega| or |v| exceeds
-        ``limits`` (rad/s, m/s): fly step by step then, under guards that stop such bodies."""
+    ) -> list[BodyState]:
+        """(B, 3, 3), (B, 3) start poses, constant commands (B, 3), (B, 3) -> the states t = 0..steps
+        that ``reset`` then ``steps`` x ``step(a, b)`` pass through, the simulator untouched (the dynamics
+        raise ``NonFiniteStateError`` as in ``step``). Open-loop commands do not depend on the images,
+        so a flight's dynamics can come first and its views after, all at once (``fly_states``)."""
         a, b = a.to(self.device, self.dtype), b.to(self.device, self.dtype)
-        if not bool(torch.isfinite(a).all() & torch.isfinite(b).all()):
-            return None
         states = [self._start_state(rotation, position, omega, v)]
-        try:
-            for _ in range(steps):
-                states.append(self._advance(states[-1], a, b))
-        except NonFiniteStateError:
-            return None
-        fast = [(s.omega.norm(dim=-1) > limits[0]) | (s.v.norm(dim=-1) > limits[1]) for s in states[1:]]
-        if fast and bool(torch.stack(fast).any()):
-            return None
+        for _ in range(steps):
+            states.append(self._advance(states[-1], a, b))
+        return states
+
+    def fly_states(
+        self, states: list[BodyState], nearness: bool = True, alongside: Callable[[], object] | None = None
+    ) -> list[Observation]:
+        """The states t = 0..T of B bodies (``constant_trajectory``) -> their Observations, bit for bit
+        what ``reset`` at the first then ``step`` to each next one return, the simulator left as they
+        leave it; the (T + 1) B views in one render (one worker job, no serial gaps), during which
+        ``alongside()`` runs."""
         count, bodies = len(states), len(states[0].p)
         view = self.renderer.render(
             torch.cat([s.rotation for s in states]), torch.cat([s.p for s in states]), nearness, alongside

@@ -5,7 +5,7 @@ import torch
 from conftest import cast_every_body
 
 from hebbvision import NonFiniteStateError, load_config
-from hebbvision.episodes import MAX_OMEGA, MAX_V, Start, constant, fly
+from hebbvision.episodes import MAX_OMEGA, Start, _open_loop, constant, fly
 from hebbvision.geometry import rotation_distance
 from hebbvision.simulator import Simulator
 
@@ -179,7 +179,7 @@ def _flown(sim, r, p, policy, keep):
 
 @pytest.mark.parametrize("backend", ["embree", "embree-mp"])
 def test_an_open_loop_flight_renders_at_once_and_matches_step_by_step(backend):
-    """``fly`` with a constant policy (``Simulator.fly_constant``: dynamics first, one render) gives the
+    """``fly`` with a constant policy (``constant_trajectory`` then ``fly_states``: one render) gives the
     observations, records, final state and view count of the step-by-step loop, bit for bit."""
     options = ["--render.backend", backend, "--optics.subrays", "2", "--render.workers", "1"]
     cfg = load_config("configs/smoke.yaml", options)
@@ -203,12 +203,14 @@ def test_an_open_loop_flight_renders_at_once_and_matches_step_by_step(backend):
 
 
 def test_an_open_loop_flight_that_runs_away_is_flown_again_step_by_step(sim):
-    """A body whose speed runs away: ``fly_constant`` declines (the simulator untouched) and ``fly``
-    flies step by step, whose guards stop and mark it, as for any policy."""
+    """A body whose speed runs away in the open-loop trajectory: ``fly`` flies step by step instead,
+    whose guards stop and mark it, as for any policy."""
     r, p = sim.random_free_poses(3, torch.Generator().manual_seed(4))
     tau = torch.zeros(3, 3)
     tau[1, 0] = 1e9  # spins past MAX_OMEGA within a step
-    assert sim.fly_constant(r, p, tau, torch.zeros(3, 3), 3, limits=(MAX_OMEGA, MAX_V)) is None
+    states = sim.constant_trajectory(r, p, tau, torch.zeros(3, 3), 3)
+    assert [bool(s.omega[1].norm() > MAX_OMEGA) for s in states[1:]] == [True] * 3
+    assert _open_loop(sim, Start(r, p), 3, constant(tau, torch.zeros(3, 3)), False, None) is None
     flights = [fly(sim, Start(r, p), 3, policy, keep=("y",)) for policy in
                (constant(tau, torch.zeros(3, 3)), lambda obs: (tau, torch.zeros(3, 3)))]  # fmt: skip
     assert flights[0].diverged.tolist() == flights[1].diverged.tolist() == [False, True, False]
