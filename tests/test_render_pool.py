@@ -7,6 +7,8 @@ import time
 
 import numpy as np
 import pytest
+import torch
+from threadpoolctl import threadpool_info
 
 from hebbvision.render.pool import WorkerPool, WorkersNotReady, next_chunk
 
@@ -71,13 +73,17 @@ def test_alongside_runs_once_here_while_the_workers_take_the_chunks(pool):
 
     def alongside():  # the workers have the job already: they claim chunks while this runs
         calls.append(os.getpid())
+        # on one core: the workers have the others
+        assert torch.get_num_threads() == 1
+        assert {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"} <= {1}
         deadline = time.monotonic() + 10
         while pool.counter.value < 64 and time.monotonic() < deadline:
             time.sleep(0.01)
 
     here = {"total": -1.0, "pid": os.getpid()}
+    threads = torch.get_num_threads()
     results = pool.run(_take_chunks, "owners", 64, local=here, alongside=alongside)
-    assert calls == [os.getpid()]
+    assert calls == [os.getpid()] and torch.get_num_threads() == threads  # and back
     assert results[0][2] == []  # nothing was left for this process after its other work
     assert sorted(k for r in results[1:] for k in r[2]) == list(range(64))
     del buf

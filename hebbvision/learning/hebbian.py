@@ -49,6 +49,12 @@ def self_gram(x: torch.Tensor) -> torch.Tensor:
     return upper + upper.triu(1).T
 
 
+def _first_moment(y_dot: torch.Tensor, command: torch.Tensor) -> torch.Tensor:
+    """(S, n), (S, 3) -> (n, 3) sum_i y_dot_i^u command_i^k, as the (3, S) @ (S, n) product: torch's
+    ``y_dot.T @ command`` of this thin shape took 54 ms on one core, this 5 ms."""
+    return (command.T.contiguous() @ y_dot).T
+
+
 class HebbianAccumulator(nn.Module):
     """Buffers (all float64): M_sum, N_sum (n, 3, n) [u, k, s]; y_sum (n,), yy_sum (n, n); weights."""
 
@@ -105,9 +111,11 @@ class HebbianAccumulator(nn.Module):
         count = torch.tensor(float(y.shape[0]), dtype=torch.float64)
         sums = {}
         if torque is not None:
-            sums.update(M_sum=self.correlation(torque, y_dot, y), My_sum=y_dot.T @ torque, M_weight=count)
+            m, my = self.correlation(torque, y_dot, y), _first_moment(y_dot, torque)
+            sums.update(M_sum=m, My_sum=my, M_weight=count)
         if force is not None:
-            sums.update(N_sum=self.correlation(force, y_dot, y), Ny_sum=y_dot.T @ force, N_weight=count)
+            m, my = self.correlation(force, y_dot, y), _first_moment(y_dot, force)
+            sums.update(N_sum=m, Ny_sum=my, N_weight=count)
         sums.update(y_sum=y.sum(0), yy_sum=self_gram(y), y_weight=count)
         return sums
 

@@ -28,8 +28,28 @@ from collections.abc import Callable
 from multiprocessing import connection, shared_memory
 
 import numpy as np
+import torch
+from threadpoolctl import threadpool_limits
 
-__all__ = ["STARTUP_TIMEOUT", "WorkerPool", "WorkersNotReady", "next_chunk"]
+__all__ = ["STARTUP_TIMEOUT", "WorkerPool", "WorkersNotReady", "next_chunk", "one_core"]
+
+
+@contextlib.contextmanager
+def one_core():
+    """This process's torch and BLAS thread pools on one thread while the workers cast.
+
+    Why: the pool has a worker per core but one, so this process's fair share while they cast is one
+    core; a second torch or OpenBLAS thread takes a worker's core, and the threads of a parallel kernel
+    wait for each other at every barrier, so both sides slow down (measured on two cores: a Hebbian
+    update alongside a forest render took 1.95 s with two BLAS threads, 1.74 s with one).
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            yield
+    finally:
+        torch.set_num_threads(threads)
 
 
 def next_chunk(counter) -> int:
@@ -204,7 +224,8 @@ class WorkerPool:
         try:
             self._send_all((fn, role, name, args))
             if alongside is not None:
-                alongside()
+                with one_core():
+                    alongside()
             mine = None if local is None else fn(local, buf, self.counter, *args)
             return [mine, *self._wait_all("done")]
         except BaseException:
