@@ -26,6 +26,7 @@ from .eye_faults import eye_from_config
 from .geometry import matrix_to_quat, random_rotations
 from .optics import DivisiveAdaptation, Lighting, make_filter, quantize_8bit, shot_noise
 from .render.renderer import make_renderer
+from .render.world_switch import WorldRenderers
 from .scenes import World, world_from_config
 
 __all__ = ["Goal", "Lighting", "NoFreePoseError", "Observation", "Simulator"]
@@ -73,7 +74,7 @@ class Simulator:
         self.eye = eye if eye is not None else eye_from_config(cfg.eye)
         self.renderer = None
         self.world: World | None = None
-        self._parked: tuple[World, object] | None = None  # the previous world and its open renderer
+        self._renderers = WorldRenderers(self._make_renderer)  # the world flown in's, the previous one's
         self.set_world(world if world is not None else world_from_config(cfg.world))
         self.body = RigidBody(
             BodyParams.from_config(cfg.dynamics, self.dtype, self.device),
@@ -97,23 +98,15 @@ class Simulator:
 
     def set_world(self, world: World) -> None:
         """Fly in ``world`` from now on (call reset next). A no-op when it is the world already flown in
-        (the same object). The previous world's renderer is kept open, not closed, and taken back when
-        that world comes again next: bootstrapping alternates the main world with the force episodes'
-        worlds, so this halves its renderer builds (BVH, shading tables, worker processes); any older
-        one is closed."""
-        if world is self.world:
-            return
-        previous = None if self.renderer is None else (self.world, self.renderer)
-        parked, self._parked = self._parked, None
-        if parked is not None and parked[0] is world:
-            self.renderer = parked[1]
-        else:
-            if parked is not None:
-                parked[1].close()
-            self.renderer = self._make_renderer(world)
-        self._parked = previous
-        self.world = world
-        self.state = None
+        (the same object). The previous world's renderer is kept open and taken back when that world
+        comes again next; a new one takes the older one's workers (``render.world_switch``)."""
+        if world is not self.world:
+            self.renderer, self.world, self.state = self._renderers.switch(world), world, None
+
+    def prepare_world(self, world: World) -> None:
+        """Build ``world``'s renderer and start its workers now, so that ``set_world(world)`` later finds
+        it ready (``WorldRenderers.prepare``)."""
+        self._renderers.prepare(world)
 
     def _make_renderer(self, world: World):
         cfg = self.cfg
@@ -402,10 +395,7 @@ class Simulator:
 
     def close(self) -> None:
         """Close the renderer and the previous world's kept one (their worker processes stop)."""
-        self.renderer.close()
-        if self._parked is not None:
-            self._parked[1].close()
-            self._parked = None
+        self._renderers.close()
 
     def __enter__(self):
         return self

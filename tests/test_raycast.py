@@ -187,6 +187,25 @@ def test_embree_mp_close_leaves_no_children(scene, rays):
     assert multiprocessing.active_children() == []
 
 
+def test_embree_mp_takes_over_another_casters_workers_for_its_mesh(scene, rays):
+    other_mesh = (scene[0] + np.float32(0.25), scene[1][::2].copy())  # another world
+    single = make_raycaster("embree", *other_mesh)
+    with make_raycaster("embree-mp", *scene, **MP_OPTIONS) as first:
+        first.cast(*rays)
+        workers = sorted(c.pid for c in multiprocessing.active_children())
+        with make_raycaster("embree-mp", *other_mesh, **MP_OPTIONS) as second:
+            assert second.take_workers(first)  # no fork: the same processes load the other mesh
+            assert sorted(c.pid for c in multiprocessing.active_children()) == workers
+            assert first.pool_for(10**9) is not second.pool_for(10**9)  # first starts afresh
+            first.close()
+            a, b = single.cast(*rays), second.cast(*rays)
+            assert torch.equal(a.face, b.face) and torch.equal(a.t, b.t) and torch.equal(a.bary, b.bary)
+            assert not second.take_workers(first)  # it has workers already
+            assert not make_raycaster("embree-mp", *scene, num_workers=1).take_workers(second)  # other kind
+            assert not make_raycaster("embree-mp", *scene, **MP_OPTIONS).take_workers(single)  # none to take
+    assert multiprocessing.active_children() == []
+
+
 def test_embree_mp_worker_crash_raises_then_recovers(scene, rays):
     with make_raycaster("embree-mp", *scene, **MP_OPTIONS, timeout=20.0) as caster:
         expected = caster.cast(*rays)

@@ -1,5 +1,7 @@
 """The batched simulator: resets clear of surfaces, y_dot as the eye's finite difference, both orders."""
 
+import multiprocessing
+
 import pytest
 import torch
 from conftest import cast_every_body
@@ -160,13 +162,41 @@ def test_the_previous_world_keeps_its_renderer_and_older_ones_are_closed(monkeyp
         assert s.renderer is first and not closed
         s.set_world(b)  # main's renderer is kept now, a's (older) is closed
         rend_b = s.renderer
-        assert closed == ["a"] and s._parked[1] is first and rend_b not in (first, rend_a)
+        assert closed == ["a"] and s._renderers.parked[1] is first and rend_b not in (first, rend_a)
         poses = s.random_free_poses(2, torch.Generator().manual_seed(0))
         y_b = s.reset(*poses).y
         s.set_world(main)
         s.set_world(b)  # b was the previous world: its renderer again, rendering the same
         assert s.renderer is rend_b
         torch.testing.assert_close(s.reset(*poses).y, y_b, rtol=0, atol=0)
+
+
+def test_a_prepared_world_is_ready_and_takes_the_parked_worlds_workers():
+    """``prepare_world`` builds a world's renderer, parked, with workers; the workers are the parked
+    world's own (no fork), and what they render is what a fresh simulator of that world renders."""
+    from hebbvision.scenes import get_world
+
+    cfg = load_config("configs/smoke.yaml", ["--render.backend", "embree-mp", "--render.workers", "1"])
+    main, a, b = get_world("forest", seed=0), get_world("random", seed=3), get_world("random", seed=4)
+    poses = None
+    with Simulator(cfg, world=main) as s:
+        s.set_world(a)
+        s.renderer.start_workers()
+        worker = [c.pid for c in multiprocessing.active_children()]
+        s.set_world(main)  # a is parked, with its worker
+        s.prepare_world(main)  # flown in: a no-op
+        s.prepare_world(a)  # parked already: a no-op
+        assert s._renderers.parked[0] is a and [c.pid for c in multiprocessing.active_children()] == worker
+        s.prepare_world(b)  # b's renderer takes a's worker: started, no new process
+        assert s._renderers.parked[0] is b and [c.pid for c in multiprocessing.active_children()] == worker
+        s.set_world(b)
+        poses = s.random_free_poses(3, torch.Generator().manual_seed(0))
+        seen = [s.reset(*poses).y, s.step(torch.ones(3, 3), torch.zeros(3, 3)).y]
+    with Simulator(cfg, world=b) as fresh:
+        expected = [fresh.reset(*poses).y, fresh.step(torch.ones(3, 3), torch.zeros(3, 3)).y]
+    for got, want in zip(seen, expected):
+        torch.testing.assert_close(got, want, rtol=0, atol=0)
+    assert multiprocessing.active_children() == []
 
 
 def _flown(sim, r, p, policy, keep):

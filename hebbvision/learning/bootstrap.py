@@ -139,22 +139,31 @@ class Bootstrapper:
         zero = torch.zeros_like(command)
         tau, force = (command, zero) if kind == "torque" else (zero, command)
         steps = max(1, round(b.duration / sim.dt))
-        efference = [BodyState.at_rest(torch.tensor([[1.0, 0, 0, 0]]).expand(size, 4).to(sim.dtype), zero)]
+        kept = (steps // 2, steps - 1)  # the steps whose samples the calibration reservoir may keep
+        predicted: dict[int, torch.Tensor] = {}  # step -> the efference copy's velocity there
+
+        def predict() -> None:
+            if not predicted:
+                predicted.update(self._efference_copy(kind, tau, force, steps, kept))
+
+        def alongside() -> None:  # while the workers render: the last batch's update, the prediction,
+            self.fold_pending()  # and the next batch's world, its renderer and workers
+            predict()
+            if j + self.world_size < self.plan.total:
+                sim.prepare_world(self.worlds.world(*self.plan.kind(j + self.world_size)))
 
         def observe(t: int, obs) -> None:
             if t == 0:
                 return
-            efference[0] = self.body_model.step(efference[0], tau, force)  # pose-free: from rest
-            predicted = efference[0].omega if kind == "torque" else efference[0].v
             keys = torch.rand(size, generator=gen, dtype=torch.float64)  # drawn every step: determinism
-            if t - 1 in (steps // 2, steps - 1):
-                self.reservoirs[kind].add(obs.y, obs.y_dot, predicted, keys)
+            if t - 1 in kept:
+                predict()
+                self.reservoirs[kind].add(obs.y, obs.y_dot, predicted[t - 1], keys)
 
         sensed = "omega" if kind == "torque" else "v"
         keep = ("y", "y_dot", sensed) if b.remark2 else ("y", "y_dot")
-        pending = self.fold_pending if self._pending is not None else None
         flight = fly(sim, Start(r, p), steps, constant(tau, force), keep=keep, observe=observe,
-                     alongside=pending)  # fmt: skip
+                     alongside=alongside)  # fmt: skip
         if bool(flight.diverged.any()):
             raise ConfigError(
                 f"bootstrap: {int(flight.diverged.sum())} of {size} {kind} episodes of batch {j} diverged "
@@ -165,6 +174,18 @@ class Bootstrapper:
         signal = flight.records[sensed].reshape(-1, 3) if b.remark2 else command.repeat(steps, 1)
         y, y_dot = flight.records["y"].reshape(-1, n), flight.records["y_dot"].reshape(-1, n)
         return Episodes(kind, size, y, y_dot, signal, std)
+
+    def _efference_copy(self, kind: str, tau, force, steps: int, at: tuple[int, ...]) -> dict:
+        """The agent's model of its own body from rest under constant commands (B, 3), (B, 3), pose-free:
+        its predicted angular (torque batches) or linear velocity (B, 3) after steps t + 1, t in ``at``."""
+        identity = torch.tensor([[1.0, 0, 0, 0]]).expand(len(tau), 4).to(tau)
+        state = BodyState.at_rest(identity, torch.zeros_like(tau))
+        out = {}
+        for t in range(steps):
+            state = self.body_model.step(state, tau, force)
+            if t in at:
+                out[t] = state.omega if kind == "torque" else state.v
+        return out
 
     def learn(self, j: int, ep: Episodes) -> dict[str, float]:
         """The Hebbian update of one flown batch (Algorithm 1, steps 2-4), deferred: it is done while the

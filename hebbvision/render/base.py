@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -108,6 +109,19 @@ class RendererBase:
         renderer that has some; otherwise first).
         """
         raise NotImplementedError
+
+    def start_workers(self) -> None:
+        """Start the ray caster's worker processes now, as the first large render would (a no-op for a
+        caster without any), so that a render soon after pays no start-up."""
+        pool_for = getattr(self.caster, "pool_for", None)
+        if pool_for is not None:
+            pool_for(sys.maxsize)
+
+    def take_workers(self, other: RendererBase) -> bool:
+        """Take over ``other``'s running worker processes for this renderer's world, where both casters
+        can (``take_workers`` of embree-mp): a world switch without a fork. False where nothing was taken."""
+        take = getattr(self.caster, "take_workers", None)
+        return bool(take is not None and take(other.caster))
 
     def close(self) -> None:
         """Stop the ray caster's workers, if any."""

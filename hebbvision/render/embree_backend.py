@@ -124,6 +124,12 @@ def scene_state(
     return {"native": native, "scene": inherited, "mesh": (vertices, faces, robust)}
 
 
+def _load_scene(state: dict, buf, counter, vertices: np.ndarray, faces: np.ndarray, robust: bool) -> None:
+    """Pool job: replace the worker's state by a ``scene_state`` of another mesh (a world switch)."""
+    state.clear()
+    state.update(scene_state(vertices, faces, robust))
+
+
 def state_scene(state: dict):
     """The scene a pool job (or a caster's own share) casts through: the ``scene_state``'s
     ``NativeScene``, else its embreex scene (``embreex_scene``)."""
@@ -295,6 +301,30 @@ class ParallelEmbreeRayCaster(RayCasterBase):
         """The parent's ``NativeScene`` (see ``EmbreeRayCaster.native_scene``); each worker's state
         holds its own as ``"native"``."""
         return self._local.native_scene()
+
+    def take_workers(self, other) -> bool:
+        """Take over ``other``'s running workers (``other`` is left without), which load this caster's
+        mesh by a job instead of this caster forking its own: after a fork the parent pays a
+        copy-on-write fault on every page it writes next (measured: ~0.25 s of a 1.4 s bootstrap
+        batch). The workers then build their own scene (no ``share_scene``). False, nothing taken,
+        where this caster has workers, or ``other`` none of the same kind (count, start method, timeout,
+        robustness)."""
+        kind = ("num_workers", "start_method", "timeout", "robust")
+        pool = getattr(other, "_pool", None)
+        if (
+            not isinstance(other, ParallelEmbreeRayCaster)
+            or pool is None
+            or pool.closed
+            or (self._pool is not None and not self._pool.closed)
+            or any(getattr(self, k) != getattr(other, k) for k in kind)
+        ):
+            return False
+        other._finalizer.detach()
+        other._pool, other._finalizer = None, None
+        vertices, faces = self._mesh["vertices"], self._mesh["faces"]
+        pool.run(_load_scene, None, vertices, faces, self.robust)  # on failure the pool closes, and raises
+        self._pool, self._finalizer = pool, weakref.finalize(self, pool.close)
+        return True
 
     def pool_for(self, n_rays: int) -> WorkerPool | None:
         """The running worker pool (started now if need be) when a call of ``n_rays`` is worth sharing,

@@ -15,6 +15,7 @@ and is tested against; ``renderer.make_renderer`` picks it on the CPU.
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 import torch
@@ -121,14 +122,11 @@ class FusedEyeRenderer(RendererBase):
         """(B, 12) float32 poses (``views.pose_rows``) -> fresh ViewArrays (B, n): every process of the
         caster renders whole chunks of bodies, this one among them (after ``alongside()``, if given)."""
         er, bodies = self.eye_rays, len(poses)
-        pool = self.caster.pool_for(bodies * er.n * er.subrays)
+        pool = self._pool_for(bodies * er.n * er.subrays)
         if pool is None:
             if alongside is not None:
                 alongside()
             return render_views(state_scene(self._local), er, poses, nearness, self._local["scratch"])
-        if self._eye_pool is not pool:  # a new pool (first call, or restarted after a failure)
-            pool.put("eye", er)
-            self._eye_pool = pool
         shared, out = _view_arrays(pool.block("render", _view_bytes(bodies, er.n)), bodies, er.n)
         shared[:] = poses
         processes = len(pool.procs) + 1
@@ -136,6 +134,18 @@ class FusedEyeRenderer(RendererBase):
         pool.run(_render_job, "render", bodies, bounds, nearness, local=self._local, alongside=alongside)
         # copies, because the shared block is overwritten by the next render
         return ViewArrays(out.y.copy(), out.distance.copy(), out.mu.copy())
+
+    def _pool_for(self, rays: int) -> WorkerPool | None:
+        """The caster's pool for a render of ``rays`` (``pool_for``), its workers holding the eye."""
+        pool = self.caster.pool_for(rays)
+        if pool is not None and self._eye_pool is not pool:  # a new pool (first, or after a failure)
+            pool.put("eye", self.eye_rays)
+            self._eye_pool = pool
+        return pool
+
+    def start_workers(self) -> None:
+        """Start the caster's workers and give them the eye now, as the first large render would."""
+        self._pool_for(sys.maxsize)
 
     def close(self) -> None:
         """Stop the ray caster's workers, if any; the next large render starts them again."""
