@@ -102,6 +102,7 @@ class Bootstrapper:
         self.body_model = RigidBody(params, cfg.dynamics.dt, check=cfg.dynamics.check_finite)
         self.next_batch = 0
         self.episodes_done = 0
+        self._started = False  # the renderers' workers, before the first batch
 
     @property
     def acc(self) -> HebbianAccumulator | None:
@@ -130,6 +131,10 @@ class Bootstrapper:
         cfg, sim, b = self.cfg, self.sim, self.cfg.bootstrap
         kind, index = self.plan.kind(j)
         sim.set_world(self.worlds.world(kind, index))
+        if not self._started:  # workers forked while this process is small pay little copy-on-write
+            self._started = True
+            sim.renderer.start_workers()
+            self._prepare_after(j)
         gen = batch_generator(cfg.run.seed, j)
         total = b.episodes if kind == "torque" else b.force_episodes
         size = min(cfg.sim.batch_size, total - index * cfg.sim.batch_size)
@@ -149,8 +154,7 @@ class Bootstrapper:
         def alongside() -> None:  # while the workers render: the last batch's update, the prediction,
             self.fold_pending()  # and the next batch's world, its renderer and workers
             predict()
-            if j + self.world_size < self.plan.total:
-                sim.prepare_world(self.worlds.world(*self.plan.kind(j + self.world_size)))
+            self._prepare_after(j)
 
         def observe(t: int, obs) -> None:
             if t == 0:
@@ -174,6 +178,11 @@ class Bootstrapper:
         signal = flight.records[sensed].reshape(-1, 3) if b.remark2 else command.repeat(steps, 1)
         y, y_dot = flight.records["y"].reshape(-1, n), flight.records["y_dot"].reshape(-1, n)
         return Episodes(kind, size, y, y_dot, signal, std)
+
+    def _prepare_after(self, j: int) -> None:
+        """Have the world of this rank's batch after j ready to fly (``Simulator.prepare_world``)."""
+        if j + self.world_size < self.plan.total:
+            self.sim.prepare_world(self.worlds.world(*self.plan.kind(j + self.world_size)))
 
     def _efference_copy(self, kind: str, tau, force, steps: int, at: tuple[int, ...]) -> dict:
         """The agent's model of its own body from rest under constant commands (B, 3), (B, 3), pose-free:

@@ -72,17 +72,24 @@ class HebbianAccumulator(nn.Module):
         # first moments of a^k y_dot^u, to centre M on the image mean (see ``M``)
         self.register_buffer("My_sum", torch.zeros(n, 3, dtype=f64))
         self.register_buffer("Ny_sum", torch.zeros(n, 3, dtype=f64))
+        self._scratch: torch.Tensor | None = None  # (S, n, 3) of ``correlation``, kept between batches
 
-    @staticmethod
-    def correlation(command: torch.Tensor, y_dot: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    def correlation(self, command: torch.Tensor, y_dot: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """(S, 3), (S, n), (S, n) samples -> (n, 3, n) sum_i command_i^k y_dot_i^u y_i^s.
 
         One (3n x S) @ (S x n) product (``gram``) in the images' dtype (float32: the fast path), summed
         into float64 by the caller.
         """
-        n = y.shape[-1]
-        left = (y_dot[:, :, None] * command[:, None, :]).reshape(-1, n * 3)  # (S, 3n): [u, k]
-        return gram(left, y).reshape(n, 3, n)
+        n, factors = y.shape[-1], (y_dot[:, :, None], command[:, None, :])
+        if _host_float32(*factors):
+            # into a kept buffer: a fresh 86 MB one page-faults on every write (84 vs 22 ms, one core)
+            shape = (len(y_dot), n, 3)
+            if self._scratch is None or self._scratch.shape != shape:
+                self._scratch = torch.empty(shape)
+            left = torch.mul(*factors, out=self._scratch)
+        else:
+            left = factors[0] * factors[1]
+        return gram(left.reshape(-1, n * 3), y).reshape(n, 3, n)  # left (S, 3n): [u, k]
 
     @torch.no_grad()
     def update(

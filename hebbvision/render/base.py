@@ -111,8 +111,17 @@ class RendererBase:
         raise NotImplementedError
 
     def start_workers(self) -> None:
-        """Start the ray caster's worker processes now, as the first large render would (a no-op for a
-        caster without any), so that a render soon after pays no start-up."""
+        """Start the ray caster's worker processes now, as the first large render would, so that a render
+        soon after pays no start-up. First a one-ray cast and a one-body render here: they load this
+        process's compiled kernels (numba, from its cache: ~0.3 s each, once per process), which forked
+        workers then inherit instead of each loading its own on its first job."""
+        rotation = torch.eye(3, dtype=self.dtype, device=self.device)[None]
+        position = torch.as_tensor(self.world.goal_position, dtype=self.dtype, device=self.device)[None]
+        self.cast(rotation, position, self.axes[:1])
+        self.render(rotation, position)
+        self._start_pool()
+
+    def _start_pool(self) -> None:
         pool_for = getattr(self.caster, "pool_for", None)
         if pool_for is not None:
             pool_for(sys.maxsize)

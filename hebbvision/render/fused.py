@@ -143,9 +143,8 @@ class FusedEyeRenderer(RendererBase):
             self._eye_pool = pool
         return pool
 
-    def start_workers(self) -> None:
-        """Start the caster's workers and give them the eye now, as the first large render would."""
-        self._pool_for(sys.maxsize)
+    def _start_pool(self) -> None:
+        self._pool_for(sys.maxsize)  # started, and holding the eye
 
     def close(self) -> None:
         """Stop the ray caster's workers, if any; the next large render starts them again."""
