@@ -72,8 +72,6 @@ class Simulator:
         self.device = torch.device(cfg.run.device)
         self.dtype = getattr(torch, cfg.run.dtype)
         self.eye = eye if eye is not None else eye_from_config(cfg.eye)
-        self.renderer = None
-        self.world: World | None = None
         self._renderers = WorldRenderers(self._make_renderer)  # the world flown in's, the previous one's
         self.set_world(world if world is not None else world_from_config(cfg.world))
         self.body = RigidBody(
@@ -101,7 +99,18 @@ class Simulator:
         (the same object). The previous world's renderer is kept open and taken back when that world
         comes again next; a new one takes the older one's workers (``render.world_switch``)."""
         if world is not self.world:
-            self.renderer, self.world, self.state = self._renderers.switch(world), world, None
+            self._renderers.switch(world)
+            self.state = None
+
+    @property
+    def world(self) -> World | None:
+        """The world flown in."""
+        return self._renderers.world
+
+    @property
+    def renderer(self):
+        """The renderer of the world flown in."""
+        return self._renderers.renderer
 
     def prepare_world(self, world: World) -> None:
         """Build ``world``'s renderer and start its workers now, so that ``set_world(world)`` later finds
