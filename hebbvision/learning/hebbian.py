@@ -117,12 +117,11 @@ class HebbianAccumulator(nn.Module):
         costly part of an update, which may be cut short (Ctrl-C) without harm."""
         count = torch.tensor(float(y.shape[0]), dtype=torch.float64)
         sums = {}
-        if torque is not None:
-            m, my = self.correlation(torque, y_dot, y), _first_moment(y_dot, torque)
-            sums.update(M_sum=m, My_sum=my, M_weight=count)
-        if force is not None:
-            m, my = self.correlation(force, y_dot, y), _first_moment(y_dot, force)
-            sums.update(N_sum=m, Ny_sum=my, N_weight=count)
+        for name, command in (("M", torque), ("N", force)):
+            if command is not None:
+                sums[f"{name}_sum"] = self.correlation(command, y_dot, y)
+                sums[f"{name}y_sum"] = _first_moment(y_dot, command)
+                sums[f"{name}_weight"] = count
         sums.update(y_sum=y.sum(0), yy_sum=self_gram(y), y_weight=count)
         return sums
 
