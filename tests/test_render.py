@@ -133,12 +133,19 @@ def test_fast_log2_is_the_same_in_the_kernel_and_in_torch():
     np.testing.assert_allclose(kernel, _fast_log2(x).numpy(), rtol=0, atol=4e-6)
     np.testing.assert_allclose(kernel, np.log2(x.double().numpy()), rtol=0, atol=0.008)
     assert (kernel[-24:] == np.arange(24)).all()
+    increasing = kernel[:-24][np.argsort(x[:-24].numpy())]  # so x >= 2^k gives fast_log2(x) >= k
+    assert (np.diff(increasing) >= 0).all()
 
 
-@pytest.mark.parametrize("mipmap", [True, False], ids=["mip", "level0"])
+@pytest.mark.parametrize("mipmap", ["mip", "mip-spread", "level0"])
 def test_kernel_shade_hits_matches_the_torch_shader(world, mipmap):
+    """"mip-spread": footprints from far below a texel to far above a texture, so that hits land on every
+    level and many on the 1x1 top, which the kernel takes without a lookup (the torch shader does one)."""
     hits, dirs = random_hits(world, 5000)
-    footprint = torch.full((5000,), 0.02) if mipmap else None
+    gen = torch.Generator().manual_seed(1)
+    footprint = {"mip": torch.full((5000,), 0.02), "level0": None,
+                 "mip-spread": torch.exp(torch.empty(5000).uniform_(-10, 3, generator=gen))}[mipmap]
+    mipmap = footprint is not None
     shader = LuminanceShader(world)
     ref = shader(hits, dirs if mipmap else None, footprint).numpy()
     fp = footprint.numpy() if mipmap else None

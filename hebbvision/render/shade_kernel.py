@@ -19,6 +19,10 @@ Speed notes (``benchmarks/shade_kernel.py`` measures them):
 - Each atlas texel is stored with its right, lower and lower-right neighbours (``quad_atlas``): a
   bilinear lookup is one 16-byte read in one cache line, not two rows' reads (mipmapped: -10 %).
 - The mip level uses ``fast_log2``, which the torch shader computes identically.
+- A hit whose footprint covers >= 2^top texels is at its texture's 1x1 top level (fast_log2 is exact at
+  powers of two and increasing): its sample is that texel, kept in the face row, with no level, texel
+  index or lookup computed. In the forest at K = 1 that is 55 % of the hits; shading -20 %, the
+  one-core renderer -3.5 % (interleaved A/B, views bit-identical).
 - Array indices are unsigned (``_U``): numba wraps negative signed indices around, three
   instructions per access, ~10 % of the kernel.
 - The face row of the hit ``PREFETCH`` rays ahead is prefetched (``_prefetch``): at K = 1 neighbouring
@@ -39,8 +43,8 @@ from numba.extending import intrinsic
 
 __all__ = ["ShadingTables", "fast_log2", "kernel_rows", "quad_atlas", "shade_hits", "shade_reduce"]
 
-ROW = 16  # floats per kernel face row: the shader's 14, texture row base in ``rects`` (-1: none), pad
-_TEX = 14
+ROW = 16  # floats per kernel face row: the shader's 14, texture row base in ``rects`` (-1: none), top texel
+_TEX, _TOP_TEXEL = 14, 15
 
 
 @dataclass(frozen=True)
@@ -73,12 +77,19 @@ class ShadingTables:
 
 def kernel_rows(tables: ShadingTables) -> np.ndarray:
     """(F, 16) float32, one 64-byte row per face: the 14 shader quantities, then the face's first row
-    in ``rects`` (texture * levels, exact in float32; -1 if untextured or textures are off), 0."""
+    in ``rects`` (texture * levels, exact in float32; -1 if untextured or textures are off), then the
+    texel of its texture's top level (0 if untextured). Every texture's top level is 1x1 (its mean),
+    wrap-padded with itself, so any lookup there gives exactly that texel."""
     f = tables.face_rows.shape[0]
     rows = np.zeros((f, ROW), np.float32)
     rows[:, :14] = tables.face_rows
     tex = tables.face_texture if tables.textured else np.full(f, -1)
     rows[:, _TEX] = np.where(tex >= 0, tex * tables.levels, -1)
+    textured = tex >= 0
+    top = tables.rects[tex[textured] * tables.levels + tables.face_rows[textured, 13].astype(np.int64)]
+    if len(top) and not (top[:, 2:] == 1).all():
+        raise ValueError("a texture's top mip level is not 1x1, which the kernel's top-level shortcut needs")
+    rows[textured, _TOP_TEXEL] = tables.atlas[top[:, 1].astype(np.int64), top[:, 0].astype(np.int64)]
     return rows
 
 
@@ -193,28 +204,32 @@ def shade_reduce(
                     lum = rows[f, 0] + uu * rows[f, 1] + vv * rows[f, 2]
                     base = int(rows[f, _TEX])
                     if base >= 0:
-                        tu = rows[f, 3] + uu * rows[f, 4] + vv * rows[f, 5]
-                        tv = rows[f, 6] + uu * rows[f, 7] + vv * rows[f, 8]
                         top = rows[f, 13]
-                        level = _F0
+                        texels = _F0
                         if mipmap:
                             cos = abs(
                                 rows[f, 9] * dirs[r, 0] + rows[f, 10] * dirs[r, 1] + rows[f, 11] * dirs[r, 2]
                             )
                             texels = min(tfar[r], _FMAXT) * fp / max(cos, _FMINCOS) * rows[f, 12]
-                            level = min(fast_log2(max(texels, _F1)), top)
-                        low = int(level)  # level >= 0
-                        frac = level - np.float32(low)
-                        q = _U(base + low)
-                        j, fx, fy = _texel(rects[q, 0], rects[q, 1], rects[q, 2], rects[q, 3], tu, tv, stride)
-                        sample = _lerp2(quad[j, 0], quad[j, 1], quad[j, 2], quad[j, 3], fx, fy)
-                        if frac > _F0:  # trilinear: mix in the next level (the top repeats itself)
-                            q = _U(base + min(low + 1, int(top)))
-                            j, fx, fy = _texel(
-                                rects[q, 0], rects[q, 1], rects[q, 2], rects[q, 3], tu, tv, stride
-                            )
-                            hi = _lerp2(quad[j, 0], quad[j, 1], quad[j, 2], quad[j, 3], fx, fy)
-                            sample += frac * (hi - sample)
+                        if texels >= _float((int(top) + 127) << 23):  # >= 2^top: the 1x1 top level
+                            sample = rows[f, _TOP_TEXEL]
+                        else:
+                            tu = rows[f, 3] + uu * rows[f, 4] + vv * rows[f, 5]
+                            tv = rows[f, 6] + uu * rows[f, 7] + vv * rows[f, 8]
+                            level = min(fast_log2(max(texels, _F1)), top)  # 0 without mipmapping
+                            low = int(level)  # level >= 0
+                            frac = level - np.float32(low)
+                            q = _U(base + low)
+                            x0, y0, width, height = rects[q, 0], rects[q, 1], rects[q, 2], rects[q, 3]
+                            j, fx, fy = _texel(x0, y0, width, height, tu, tv, stride)
+                            sample = _lerp2(quad[j, 0], quad[j, 1], quad[j, 2], quad[j, 3], fx, fy)
+                            if frac > _F0:  # trilinear: mix in the next level (the top repeats itself)
+                                q = _U(base + min(low + 1, int(top)))
+                                j, fx, fy = _texel(
+                                    rects[q, 0], rects[q, 1], rects[q, 2], rects[q, 3], tu, tv, stride
+                                )
+                                hi = _lerp2(quad[j, 0], quad[j, 1], quad[j, 2], quad[j, 3], fx, fy)
+                                sample += frac * (hi - sample)
                         lum *= sample
                 acc += weights[iu, _U(k)] * lum
                 r += _U(1)
