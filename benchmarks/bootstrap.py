@@ -2,7 +2,9 @@
 
 Runs ``--episodes`` torque and as many force episodes of the default config (a slice of the paper-scale
 run) and compares the time with the bound: per batch, max(its renders at raw Embree throughput on one
-core, its Hebbian FLOPs at measured matmul throughput). Also extrapolates the full default run.
+core, its Hebbian FLOPs at measured matmul throughput). Also extrapolates the full default run;
+``--episodes 20000`` runs it whole (the paper scale: 40,000 episodes, ~5 min here), where the first
+batch's start and the last batch's update, which no next flight hides, weigh 2 batches in 158, not 2 in 8.
 
 The raw reference is paired with each batch (this VM's speed drifts by tens of percent from minute to
 minute, so one short reference sample taken once can flatter or damn the whole run): after a batch is
