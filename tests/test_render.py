@@ -137,14 +137,14 @@ def test_fast_log2_is_the_same_in_the_kernel_and_in_torch():
     assert (np.diff(increasing) >= 0).all()
 
 
-@pytest.mark.parametrize("mipmap", ["mip", "mip-spread", "level0"])
-def test_kernel_shade_hits_matches_the_torch_shader(world, mipmap):
+@pytest.mark.parametrize("footprints", ["mip", "mip-spread", "level0"])
+def test_kernel_shade_hits_matches_the_torch_shader(world, footprints):
     """"mip-spread": footprints from far below a texel to far above a texture, so that hits land on every
     level and many on the 1x1 top, which the kernel takes without a lookup (the torch shader does one)."""
     hits, dirs = random_hits(world, 5000)
     gen = torch.Generator().manual_seed(1)
     footprint = {"mip": torch.full((5000,), 0.02), "level0": None,
-                 "mip-spread": torch.exp(torch.empty(5000).uniform_(-10, 3, generator=gen))}[mipmap]
+                 "mip-spread": torch.exp(torch.empty(5000).uniform_(-10, 3, generator=gen))}[footprints]
     mipmap = footprint is not None
     shader = LuminanceShader(world)
     ref = shader(hits, dirs if mipmap else None, footprint).numpy()

@@ -220,8 +220,9 @@ def shade_reduce(
                             low = int(level)  # level >= 0
                             frac = level - np.float32(low)
                             q = _U(base + low)
-                            x0, y0, width, height = rects[q, 0], rects[q, 1], rects[q, 2], rects[q, 3]
-                            j, fx, fy = _texel(x0, y0, width, height, tu, tv, stride)
+                            j, fx, fy = _texel(
+                                rects[q, 0], rects[q, 1], rects[q, 2], rects[q, 3], tu, tv, stride
+                            )
                             sample = _lerp2(quad[j, 0], quad[j, 1], quad[j, 2], quad[j, 3], fx, fy)
                             if frac > _F0:  # trilinear: mix in the next level (the top repeats itself)
                                 q = _U(base + min(low + 1, int(top)))
