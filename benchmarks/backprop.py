@@ -19,8 +19,8 @@ from hebbvision import load_config
 from hebbvision.config import with_subrays
 from hebbvision.learning import make_learner
 from hebbvision.learning.backprop import PolicySamples
-from hebbvision.rundir import peak_rss_mb
-from hebbvision.simulator import Simulator
+from hebbvision.runs.rundir import peak_rss_mb
+from hebbvision.sim.simulator import Simulator
 
 
 def step_seconds(learner, recipe: str, repeats: int = 3) -> float:

@@ -33,7 +33,7 @@ from hebbvision import load_config
 from hebbvision.config import with_subrays
 from hebbvision.learning import Bootstrapper
 from hebbvision.render.embree_backend import build_scene
-from hebbvision.simulator import Simulator
+from hebbvision.sim.simulator import Simulator
 
 
 class RawReference:

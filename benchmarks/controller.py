@@ -17,7 +17,7 @@ from timing import best_seconds
 
 from hebbvision import load_config
 from hebbvision.control import DenseTensor, compute_dtype, law_from_config, learned_controller
-from hebbvision.simulator import Simulator
+from hebbvision.sim.simulator import Simulator
 
 
 def main() -> None:

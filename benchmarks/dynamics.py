@@ -8,9 +8,9 @@ import time
 
 import torch
 
+from hebbvision.body.dynamics import BodyParams, BodyState, RigidBody
+from hebbvision.body.geometry import matrix_to_quat, random_rotations
 from hebbvision.config import DynamicsConfig
-from hebbvision.dynamics import BodyParams, BodyState, RigidBody
-from hebbvision.geometry import matrix_to_quat, random_rotations
 
 
 def steps_per_second(batch: int, seconds: float = 1.5) -> float:

@@ -21,12 +21,12 @@ import torch
 from timing import best_seconds
 
 from hebbvision import load_config
+from hebbvision.body.geometry import DEG, random_poses_around
 from hebbvision.config import with_subrays
 from hebbvision.control import compute_dtype, law_from_config, learned_controller
 from hebbvision.evaluation import closed_loop
-from hebbvision.geometry import DEG, random_poses_around
 from hebbvision.learning.forming import locality_mask
-from hebbvision.simulator import Simulator
+from hebbvision.sim.simulator import Simulator
 
 B, STEPS, ROUNDS = 256, 20, 4
 

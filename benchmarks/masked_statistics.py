@@ -28,7 +28,7 @@ from hebbvision.learning import (
 )
 from hebbvision.learning.forming import form_masked_tensors, masked_prop9_correlations, prop9_correlations
 from hebbvision.learning.masked import MaskedHebbianAccumulator
-from hebbvision.simulator import Simulator
+from hebbvision.sim.simulator import Simulator
 
 
 def scores(boot: Bootstrapper, tensors: dict, heldout: dict) -> dict:

@@ -31,7 +31,7 @@ from timing import RawProcesses, best_seconds
 from hebbvision import load_config
 from hebbvision.render.embree_backend import build_scene
 from hebbvision.render.renderer import make_renderer
-from hebbvision.simulator import Simulator
+from hebbvision.sim.simulator import Simulator
 
 
 def case(world, eye, rot, pos, k: int, rounds: int = 6) -> dict:

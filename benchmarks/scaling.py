@@ -47,7 +47,7 @@ def one(n: int, eye: str, episodes: int, statistics: str, config: str, extra: li
     from hebbvision.config import with_subrays
     from hebbvision.learning import Bootstrapper, masked
     from hebbvision.programs.train import save_learner_checkpoint
-    from hebbvision.simulator import Simulator
+    from hebbvision.sim.simulator import Simulator
 
     args = ["--eye.name", eye, "--eye.n", str(n), "--bootstrap.episodes", str(episodes),
             "--bootstrap.force_episodes", str(episodes), "--bootstrap.statistics", statistics, *extra]
@@ -101,7 +101,7 @@ def one(n: int, eye: str, episodes: int, statistics: str, config: str, extra: li
         path = Path(tmp) / "checkpoint.safetensors"
         save_learner_checkpoint(path, boot, snap, seconds, {})
         size = path.stat().st_size
-        from hebbvision.checkpoint import load_checkpoint
+        from hebbvision.runs.checkpoint import load_checkpoint
 
         tensors, _ = load_checkpoint(path)
     parts = {"law": ("A", "B", "y_offset"), "sums": ("acc.", "P"), "reservoirs": ("reservoir.",)}

@@ -22,7 +22,7 @@ from hebbvision import load_config
 from hebbvision.render.embree_backend import build_scene
 from hebbvision.render.renderer import make_renderer
 from hebbvision.render.views import Scratch, _world_rays, pose_rows, shade_reduce
-from hebbvision.simulator import Simulator
+from hebbvision.sim.simulator import Simulator
 
 K, BODIES, REPEATS, PASSES = 7, 64, 7, 3
 

@@ -31,7 +31,7 @@ import torch
 from render import raw_rate
 
 from hebbvision import load_config
-from hebbvision.simulator import Simulator
+from hebbvision.sim.simulator import Simulator
 
 ROOT = Path(__file__).resolve().parents[1]
 EVAL = str(Path(sys.executable).parent / "hebbvision-eval")

@@ -5,7 +5,7 @@ the new one) and the next run's clean-up must leave no temporary file behind, re
     python reproduce/checkpoint_kills.py [--kills 20] [--mb 64] [--seed 0] [--dir DIR]
 
 A child process writes a checkpoint of about MB megabytes over the previous one with
-``hebbvision.checkpoint.save_checkpoint``; the parent kills it (SIGKILL) at a uniformly random instant of
+``hebbvision.runs.checkpoint.save_checkpoint``; the parent kills it (SIGKILL) at a uniformly random instant of
 the write (0 to 1.2 times the duration of an unkilled write, measured first), then loads the checkpoint,
 lists what the kill left, and claims the directory as the next training run would (``RunDir.claim``, whose
 clean-up removes killed writers' temporary files). Prints one line per kill and a verdict; exit status 1
@@ -27,14 +27,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hebbvision.checkpoint import CheckpointError, load_checkpoint  # noqa: E402
-from hebbvision.rundir import LOCK_FILE, RunDir  # noqa: E402
+from hebbvision.runs.checkpoint import CheckpointError, load_checkpoint  # noqa: E402
+from hebbvision.runs.rundir import LOCK_FILE, RunDir  # noqa: E402
 
 CHECKPOINT = "checkpoint.safetensors"
 WRITER = """
 import sys, time
 import torch
-from hebbvision.checkpoint import save_checkpoint
+from hebbvision.runs.checkpoint import save_checkpoint
 
 path, version, mb = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 tensors = {"A": torch.full((mb * 2**18,), float(version))}  # float32: mb MiB

@@ -24,14 +24,14 @@ import argparse
 import dataclasses
 import json
 
-from hebbvision.checkpoint import checkpoint_config, load_checkpoint
 from hebbvision.config import with_subrays
 from hebbvision.control import law_from_config, learned_controller
 from hebbvision.evaluation.certificate import block_cosines, certify, gain_matrix, probe
 from hebbvision.learning import HebbianAccumulator, HeldOut, known_geometry_cosines, velocity_cosines
 from hebbvision.learning.calibration import Reservoir
 from hebbvision.learning.forming import form_tensors
-from hebbvision.simulator import Simulator
+from hebbvision.runs.checkpoint import checkpoint_config, load_checkpoint
+from hebbvision.sim.simulator import Simulator
 
 SATURATION = 4.0
 """The saturated arms' ``bootstrap.motion_saturation``."""

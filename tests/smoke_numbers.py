@@ -22,7 +22,7 @@ printed by the script), so the same numbers and tolerances hold on every machine
 import json
 from pathlib import Path
 
-from hebbvision.checkpoint import load_checkpoint
+from hebbvision.runs.checkpoint import load_checkpoint
 
 # name: (pinned value, relative tolerance, absolute tolerance). Measured spread (reproduce/
 # arithmetic_spread.py, 18 back-end settings on an AMD EPYC): <= 1.8e-5 relative for every number here.

@@ -22,9 +22,9 @@ from hebbvision.animation import (
 )
 from hebbvision.animation import video as video_module
 from hebbvision.config import AnimationConfig, ConfigError
-from hebbvision.eye import get_eye
-from hebbvision.plotting import azimuth_elevation
+from hebbvision.eye.registry import get_eye
 from hebbvision.programs.evaluate import evaluate
+from hebbvision.runs.plotting import azimuth_elevation
 from hebbvision.scenes import world_from_config
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -14,11 +14,11 @@ import torch
 from conftest import config_path
 
 from hebbvision import ConfigError, load_config
-from hebbvision.checkpoint import CheckpointError, load_checkpoint, load_controller
 from hebbvision.learning import Bootstrapper, HeldOut, known_geometry_cosines
 from hebbvision.learning.backprop import ForwardModelRegression, PolicyRegression, teacher_velocities
 from hebbvision.programs.train import resume_from, save_learner_checkpoint
-from hebbvision.simulator import Simulator
+from hebbvision.runs.checkpoint import CheckpointError, load_checkpoint, load_controller
+from hebbvision.sim.simulator import Simulator
 
 ROOT = Path(__file__).resolve().parents[1]
 # a small eye (icosphere, 42 or 162 ommatidia) keeps the n x 3 x n tensors tiny; the forest as in smoke.yaml
@@ -34,8 +34,8 @@ def test_teacher_is_the_true_state_pd_law_in_the_body_frame():
     -k_p p_b - k_d v, whatever the goal's attitude."""
     from types import SimpleNamespace
 
-    from hebbvision.dynamics import BodyState
-    from hebbvision.geometry import matrix_to_quat, so3_exp
+    from hebbvision.body.dynamics import BodyState
+    from hebbvision.body.geometry import matrix_to_quat, so3_exp
 
     gen = torch.Generator().manual_seed(3)
     r_goal = so3_exp(torch.tensor([0.3, -1.2, 0.7], dtype=torch.float64))

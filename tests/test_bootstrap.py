@@ -16,11 +16,11 @@ from conftest import config_path
 from smoke_numbers import mismatches, smoke_numbers
 
 from hebbvision import load_config
-from hebbvision.checkpoint import CheckpointError, load_checkpoint, load_controller, save_checkpoint
 from hebbvision.learning import Bootstrapper, HebbianAccumulator, Plan
 from hebbvision.learning.hebbian import gram, self_gram
 from hebbvision.programs.train import resume_from, save_learner_checkpoint
-from hebbvision.simulator import Simulator
+from hebbvision.runs.checkpoint import CheckpointError, load_checkpoint, load_controller, save_checkpoint
+from hebbvision.sim.simulator import Simulator
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
@@ -202,15 +202,15 @@ def test_checkpoint_errors_name_the_problem(tmp_path):
 
 
 def test_atomic_write_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
-    import hebbvision.atomic
-    from hebbvision.atomic import WriteError
+    import hebbvision.util.atomic
+    from hebbvision.util.atomic import WriteError
 
     path = save_checkpoint(tmp_path / "ck.safetensors", {"x": torch.zeros(3)}, {"v": 1})
 
     def crash(*args, **kwargs):  # the new file is written whole, then the disk fails to sync it
         raise OSError(errno.EIO, "disk died mid-write")
 
-    monkeypatch.setattr(hebbvision.atomic.os, "fsync", crash)
+    monkeypatch.setattr(hebbvision.util.atomic.os, "fsync", crash)
     with pytest.raises(WriteError, match=r"ck.safetensors: cannot be written \(disk died mid-write\)"):
         save_checkpoint(path, {"x": torch.ones(3)}, {"v": 2})
     tensors, meta = load_checkpoint(path)
@@ -244,7 +244,7 @@ def test_train_and_eval_programs_keep_the_smoke_numbers(smoke_run, tmp_path):
     y = torch.rand(2, ctrl.n)
     tau, _f = ctrl(y, torch.zeros_like(y), y)
     assert tau.shape == (2, 3) and torch.isfinite(tau).all()
-    from hebbvision.eye import get_eye
+    from hebbvision.eye.registry import get_eye
 
     with pytest.raises(CheckpointError, match=r"learned with eye 'buchner71'.*icosphere"):
         load_controller(out / "checkpoint.safetensors", eye=get_eye("icosphere", subdivisions=2))
@@ -339,7 +339,7 @@ def test_calibration_settles_sign_and_scale_without_geometry():
     angular velocity on fresh states and its scale is about one (rad/s per rad/s). With the learned
     tensor's indices in eq. 10's order (its y_dot index against e) the factor is positive; the literal
     contraction flips it (c < 0), as the anti-self-adjointness of S predicts."""
-    from hebbvision.geometry import quat_to_matrix, se3_exp
+    from hebbvision.body.geometry import quat_to_matrix, se3_exp
 
     cfg = load_config(
         config_path("smoke"),

@@ -19,14 +19,14 @@ import numpy as np
 import pytest
 import torch
 
-import hebbvision.atomic
-from hebbvision.checkpoint import CheckpointError, load_checkpoint, load_controller, save_checkpoint
+import hebbvision.util.atomic
 from hebbvision.config import ConfigError, load_config
-from hebbvision.interrupts import Stopped, deferred_interrupts
 from hebbvision.programs import cli
 from hebbvision.programs.cli import eval_main, train_main
-from hebbvision.rundir import LOCK_FILE
+from hebbvision.runs.checkpoint import CheckpointError, load_checkpoint, load_controller, save_checkpoint
+from hebbvision.runs.rundir import LOCK_FILE
 from hebbvision.scenes import WorldLoadError, load_world
+from hebbvision.util.interrupts import Stopped, deferred_interrupts
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = str(ROOT / "configs" / "smoke.yaml")
@@ -152,7 +152,7 @@ def fill_disk_at(monkeypatch, nth: int, name: str = "checkpoint.safetensors") ->
             return FullDisk(fh) if count[0] >= nth else fh
         return fh
 
-    monkeypatch.setattr(hebbvision.atomic, "open", opened, raising=False)
+    monkeypatch.setattr(hebbvision.util.atomic, "open", opened, raising=False)
 
 
 @pytest.mark.parametrize("name", ["checkpoint.safetensors", "config.yaml"])  # the first checkpoint; the start
@@ -185,7 +185,7 @@ def test_a_full_disk_at_a_later_checkpoint_keeps_the_last_one_and_resumes(tmp_pa
 
 def test_a_full_disk_under_tensorboard_names_its_directory():
     """TensorBoard's writer raises OSErrors without a file name; the programs then name tb/."""
-    from hebbvision.tb import raised_by_tensorboard
+    from hebbvision.runs.tensorboard import raised_by_tensorboard
 
     def raised(filename: str) -> OSError:
         code = compile("raise OSError(28, 'No space left on device')", filename, "exec")
@@ -226,7 +226,7 @@ def test_resume_refuses_a_batch_counter_past_the_end_of_the_run(tmp_path, capsys
     # the identity edited together with the nominal one: named against the eye the config rebuilds
     save_checkpoint(path, tensors, {**meta, "eye_identity": "0" * 64, "eye_nominal_identity": "0" * 64})
     cfg = load_config(SMOKE, TINY[2:-2])
-    from hebbvision.eye_faults import eye_from_config
+    from hebbvision.eye.faults import eye_from_config
 
     with pytest.raises(CheckpointError, match=r"learned with eye 'icosphere1'.*identity 000000000000"):
         load_controller(path, eye=eye_from_config(cfg.eye))

@@ -6,6 +6,7 @@ import torch
 from conftest import config_path, sphere_world
 
 from hebbvision import load_config
+from hebbvision.body.geometry import DEG, random_poses_around, rotation_distance, so3_log
 from hebbvision.control import (
     DenseTensor,
     alpha_range,
@@ -18,10 +19,9 @@ from hebbvision.control import (
     saturate_motion,
     translation_tensor,
 )
-from hebbvision.eye import get_eye
-from hebbvision.geometry import DEG, random_poses_around, rotation_distance, so3_log
+from hebbvision.eye.registry import get_eye
 from hebbvision.render.renderer import EyeRenderer
-from hebbvision.simulator import Simulator
+from hebbvision.sim.simulator import Simulator
 
 FAST = ["--render.backend", "embree", "--optics.subrays", "4"]
 

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from hebbvision import BodyParams, BodyState, NonFiniteStateError, RigidBody
-from hebbvision.geometry import quat_normalize, rotation_distance
+from hebbvision.body.geometry import quat_normalize, rotation_distance
 
 F64 = torch.float64
 # A deliberately anisotropic, non-diagonal inertia: (I w) x w is then nonzero and precesses w.

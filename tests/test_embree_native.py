@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from hebbvision.eye import get_eye
-from hebbvision.geometry import random_rotations
+from hebbvision.body.geometry import random_rotations
+from hebbvision.eye.registry import get_eye
 from hebbvision.render import embree_backend, embree_native, views
 from hebbvision.render.embree_backend import build_scene
 from hebbvision.render.embree_native import EmbreeNotFound, NativeScene

@@ -17,13 +17,13 @@ from gymnasium.utils.env_checker import check_env
 
 from hebbvision import load_config
 from hebbvision.animation import ChaseCamera
-from hebbvision.checkpoint import load_controller
 from hebbvision.control import law_from_config
 from hebbvision.envs import ENV_ID, PoseStabilizationEnv, PoseStabilizationVectorEnv
 from hebbvision.evaluation import Level, closed_loop, initial_poses
-from hebbvision.eye_faults import eye_from_config
+from hebbvision.eye.faults import eye_from_config
+from hebbvision.runs.checkpoint import load_controller
 from hebbvision.scenes import world_from_config
-from hebbvision.simulator import Simulator
+from hebbvision.sim.simulator import Simulator
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "configs" / "smoke.yaml"

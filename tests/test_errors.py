@@ -12,10 +12,10 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
-from hebbvision.checkpoint import FORMAT, save_checkpoint
 from hebbvision.config import ConfigError, config_yaml, load_config
 from hebbvision.programs.cli import eval_main, train_main, view_main
-from hebbvision.rundir import LOCK_FILE
+from hebbvision.runs.checkpoint import FORMAT, save_checkpoint
+from hebbvision.runs.rundir import LOCK_FILE
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = str(ROOT / "configs" / "smoke.yaml")

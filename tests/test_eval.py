@@ -13,7 +13,7 @@ import torch
 from conftest import cast_every_body
 
 from hebbvision import load_config
-from hebbvision.checkpoint import CheckpointError, load_controller
+from hebbvision.body.geometry import DEG, rotation_distance
 from hebbvision.config import ConfigError
 from hebbvision.control import law_from_config
 from hebbvision.evaluation import (
@@ -32,14 +32,14 @@ from hebbvision.evaluation import (
     wilson_interval,
 )
 from hebbvision.evaluation.stats import mcnemar_exact, median_all, paired_tests
-from hebbvision.eye_faults import eye_from_config
-from hebbvision.geometry import DEG, rotation_distance
+from hebbvision.eye.faults import eye_from_config
 from hebbvision.programs import evaluate as evaluate_program
 from hebbvision.programs.cli import eval_main
 from hebbvision.programs.evaluate import evaluate
-from hebbvision.provenance import code_version
+from hebbvision.runs.checkpoint import CheckpointError, load_controller
 from hebbvision.scenes import world_from_config
-from hebbvision.simulator import Simulator
+from hebbvision.sim.simulator import Simulator
+from hebbvision.util.provenance import code_version
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "configs" / "smoke.yaml"

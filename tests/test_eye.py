@@ -9,8 +9,8 @@ import pytest
 import torch
 from scipy.spatial import Delaunay
 
-from hebbvision import eye_operators as ops
-from hebbvision.eye import EyeError, available_eyes, get_eye
+from hebbvision.eye import operators as ops
+from hebbvision.eye.registry import EyeError, available_eyes, get_eye
 
 A = torch.tensor([0.3, -0.7, 0.5], dtype=torch.float64)
 

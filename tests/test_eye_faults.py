@@ -18,11 +18,11 @@ from hebbvision.evaluation.faults import (
     fault_table,
     lighting_table,
 )
-from hebbvision.eye import get_eye
-from hebbvision.eye_faults import apply_faults, calibrated_eye, eye_from_config
-from hebbvision.eye_operators import tangent_basis
-from hebbvision.simulator import Lighting, Simulator
-from hebbvision.tb import figure_image
+from hebbvision.eye.faults import apply_faults, calibrated_eye, eye_from_config
+from hebbvision.eye.operators import tangent_basis
+from hebbvision.eye.registry import get_eye
+from hebbvision.runs.tensorboard import figure_image
+from hebbvision.sim.simulator import Lighting, Simulator
 
 ALL = [
     FaultConfig("jitter", 2.0, 1),

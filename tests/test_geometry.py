@@ -7,7 +7,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from hebbvision import geometry as G
+from hebbvision.body import geometry as G
 
 
 def rodrigues(phi: np.ndarray) -> np.ndarray:

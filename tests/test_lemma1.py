@@ -5,11 +5,11 @@ import pytest
 import torch
 from conftest import sphere_world
 
-from hebbvision.checks import lemma1_check
-from hebbvision.eye import get_eye
-from hebbvision.geometry import random_rotations
+from hebbvision.body.geometry import random_rotations
+from hebbvision.eye.registry import get_eye
 from hebbvision.render.renderer import EyeRenderer
 from hebbvision.scenes import get_world
+from hebbvision.sim.lemma1 import lemma1_check
 
 F64 = torch.float64
 

@@ -6,7 +6,6 @@ import pytest
 import torch
 
 from hebbvision import load_config
-from hebbvision.checkpoint import CheckpointError, load_checkpoint, load_controller
 from hebbvision.config import ConfigError
 from hebbvision.control import DenseTensor
 from hebbvision.control.tensors import law_entries, law_from_entries, sparse_from_dense
@@ -22,8 +21,9 @@ from hebbvision.learning.masked import (
 )
 from hebbvision.learning.pair_kernel import pair_sums
 from hebbvision.programs.train import resume_from, save_learner_checkpoint
-from hebbvision.simulator import Simulator
-from hebbvision.tb import receptive_field_images
+from hebbvision.runs.checkpoint import CheckpointError, load_checkpoint, load_controller
+from hebbvision.runs.tensorboard import receptive_field_images
+from hebbvision.sim.simulator import Simulator
 
 TINY = ["--bootstrap.episodes", "32", "--bootstrap.force_episodes", "32", "--sim.batch_size", "16",
         "--bootstrap.force_worlds", "main"]  # fmt: skip

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from hebbvision.eye import get_eye, make_eye
-from hebbvision.optics import (
+from hebbvision.eye.optics import (
     FWHM_TO_SIGMA,
     LogNormalFilter,
     LowPassFilter,
@@ -19,6 +18,7 @@ from hebbvision.optics import (
     quantize_8bit,
     shot_noise,
 )
+from hebbvision.eye.registry import get_eye, make_eye
 
 
 @pytest.fixture(scope="module")

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from hebbvision import load_config
-from hebbvision.checkpoint import CheckpointError, load_controller
-from hebbvision.eye import get_eye, write_compoundray
-from hebbvision.eye_faults import eye_from_config
+from hebbvision.eye.faults import eye_from_config
+from hebbvision.eye.registry import get_eye, write_compoundray
 from hebbvision.programs.cli import eval_main
+from hebbvision.runs.checkpoint import CheckpointError, load_controller
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "configs" / "smoke.yaml"

@@ -9,7 +9,7 @@ import trimesh
 
 from hebbvision import load_config, load_world
 from hebbvision.control import OBSERVABLE_EIGENVALUE, ObservabilityWarning, observability
-from hebbvision.simulator import Simulator
+from hebbvision.sim.simulator import Simulator
 
 
 def _coloured(mesh: trimesh.Trimesh, grey) -> trimesh.Trimesh:

@@ -6,9 +6,9 @@ import pytest
 import torch
 from conftest import sphere_world
 
-from hebbvision.eye import get_eye
-from hebbvision.geometry import random_rotations, random_unit_vectors
-from hebbvision.optics import acceptance_subrays
+from hebbvision.body.geometry import random_rotations, random_unit_vectors
+from hebbvision.eye.optics import acceptance_subrays
+from hebbvision.eye.registry import get_eye
 from hebbvision.render.raycast import make_raycaster
 from hebbvision.render.renderer import make_renderer
 from hebbvision.render.shade_kernel import fast_log2, shade_hits

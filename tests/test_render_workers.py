@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import torch
 
-from hebbvision.eye import get_eye
-from hebbvision.geometry import random_rotations
+from hebbvision.body.geometry import random_rotations
+from hebbvision.eye.registry import get_eye
 from hebbvision.render.fused import FusedEyeRenderer
 from hebbvision.render.renderer import EyeRenderer, make_renderer
 from hebbvision.scenes import get_world

@@ -14,10 +14,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from hebbvision.checkpoint import load_checkpoint, save_checkpoint
 from hebbvision.programs.cli import eval_main, train_main, view_main
-from hebbvision.provenance import code_version
-from hebbvision.rundir import LOCK_FILE, RunDir, RunDirError
+from hebbvision.runs.checkpoint import load_checkpoint, save_checkpoint
+from hebbvision.runs.rundir import LOCK_FILE, RunDir, RunDirError
+from hebbvision.util.provenance import code_version
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = str(ROOT / "configs" / "smoke.yaml")
@@ -191,8 +191,8 @@ def test_resume_continues_the_run_in_its_own_directory(finished_run, tmp_path, c
 KILLED_WRITER = """
 import os, sys, time
 import torch
-import hebbvision.atomic as atomic
-import hebbvision.checkpoint as checkpoint
+import hebbvision.util.atomic as atomic
+import hebbvision.runs.checkpoint as checkpoint
 
 path = sys.argv[1]
 
@@ -365,11 +365,12 @@ def test_a_second_ctrl_c_waits_for_the_checkpoint_and_summary(tmp_path, monkeypa
 def test_code_version_names_the_commit_only_of_a_checkout_that_tracks_the_package(monkeypatch):
     """A git checkout of hebbvision: version + commit (+ .dirty); an installed copy, even one inside some
     other repository (the file is not tracked there), or no git at all: the version alone."""
-    from hebbvision import __version__, provenance
+    from hebbvision import __version__
+    from hebbvision.util import provenance
 
     def fake_git(tracked: bool, dirty: bool):
         answers = {"ls-files": "provenance.py" if tracked else None, "rev-parse": "0123456789ab",
-                   "status": " M hebbvision/eye.py" if dirty else ""}  # fmt: skip
+                   "status": " M hebbvision/eye/registry.py" if dirty else ""}  # fmt: skip
         return lambda *args: answers[args[0]]
 
     commit = f"{__version__}+g0123456789ab"

@@ -7,9 +7,9 @@ import torch
 from conftest import cast_every_body, config_path
 
 from hebbvision import NonFiniteStateError, load_config
-from hebbvision.episodes import MAX_OMEGA, Start, _open_loop, constant, fly
-from hebbvision.geometry import rotation_distance
-from hebbvision.simulator import Simulator
+from hebbvision.body.geometry import rotation_distance
+from hebbvision.sim.episodes import MAX_OMEGA, Start, _open_loop, constant, fly
+from hebbvision.sim.simulator import Simulator
 
 SMALL = ["--render.backend", "embree", "--optics.subrays", "2", "--sim.batch_size", "4"]
 

@@ -24,7 +24,7 @@ import matplotlib.pyplot as plt
 from hebbvision import load_config, load_controller, train
 from hebbvision.control import law_from_config
 from hebbvision.evaluation import Level, closed_loop, initial_poses
-from hebbvision.simulator import Simulator
+from hebbvision.sim.simulator import Simulator
 
 
 def options() -> argparse.Namespace:

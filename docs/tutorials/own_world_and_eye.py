@@ -22,7 +22,7 @@ import trimesh
 
 from hebbvision import evaluate, load_config, train
 from hebbvision.control import observability
-from hebbvision.simulator import Simulator
+from hebbvision.sim.simulator import Simulator
 
 Z_UP_TO_GLTF = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 """World (x, y, z), +Z up -> glTF (x, z, -y), +Y up: the inverse of what the loader does."""

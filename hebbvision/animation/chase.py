@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from PIL import Image, ImageDraw
 
-from ..eye import get_eye
+from ..eye.registry import get_eye
 from ..render.renderer import EyeRenderer
 
 __all__ = ["ChaseCamera", "look_at"]

@@ -17,7 +17,7 @@ import matplotlib
 import matplotlib.tri as mtri
 import numpy as np
 
-from ..plotting import azimuth_elevation
+from ..runs.plotting import azimuth_elevation
 
 __all__ = ["BLIND_RGB", "EyeMapRaster", "colorize"]
 

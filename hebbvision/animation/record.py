@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..geometry import quat_to_matrix
+from ..body.geometry import quat_to_matrix
 
 __all__ = ["FlightRecord", "FlightRecorder", "frame_schedule"]
 

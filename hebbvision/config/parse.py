@@ -19,7 +19,7 @@ from pathlib import Path
 import yaml
 from jsonargparse import ArgumentParser, set_parsing_settings
 
-from ..atomic import atomic_write_text
+from ..util.atomic import atomic_write_text
 from .animation import AnimationConfig
 from .base import ConfigError, finite
 from .env import EnvConfig

@@ -82,7 +82,7 @@ class DynamicsConfig:
 
 
 FAULT_KINDS = ("jitter", "mirror", "acceptance", "gain", "offset", "dead", "stuck")
-"""Eye faults (``hebbvision.eye_faults``): geometry (jitter, mirror, acceptance) and sensor (the rest)."""
+"""Eye faults (``hebbvision.eye.faults``): geometry (jitter, mirror, acceptance) and sensor (the rest)."""
 
 _FAULT_LEVELS = {  # kind: (largest level, what the level is)
     "jitter": (45.0, "a direction jitter sigma in [0, 45] deg (per tangent axis)"),
@@ -133,7 +133,7 @@ def _fault(value, key: str) -> FaultConfig:
 
 @dataclass
 class EyeConfig:
-    """Which eye: a registered eye map and its options (see ``hebbvision.eye.available_eyes``)."""
+    """Which eye: a registered eye map and its options (see ``hebbvision.eye.registry.available_eyes``)."""
 
     name: str = "buchner71"
     """buchner71 (Drosophila, 1,398 ommatidia), icosphere, fibonacci, irregular, pinhole, csv, compoundray."""

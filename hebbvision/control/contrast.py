@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..geometry import so3_exp
+from ..body.geometry import so3_exp
 
 __all__ = [
     "OBSERVABLE_EIGENVALUE",

@@ -22,7 +22,7 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
-from ..dynamics import BodyParams
+from ..body.dynamics import BodyParams
 from .controller import Gains, TensorController
 from .photometric import PhotometricServo
 from .tensors import GeometricTensor

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import torch
 
+from ..body.dynamics import BodyParams
 from ..config import Config
-from ..dynamics import BodyParams
 from .controller import Gains, TensorController
 from .tensors import ControlTensor, DenseTensor, compute_dtype, sparse_from_dense
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..eye_operators import flatten_operator
+from ..eye.operators import flatten_operator
 
 __all__ = ["ControlTensor", "DenseTensor", "GeometricTensor", "compute_dtype", "law_entries",
            "law_from_entries", "sparse_from_dense"]  # fmt: skip

@@ -26,11 +26,11 @@ import torch
 from gymnasium import spaces
 
 from ..animation import ChaseCamera
-from ..dynamics import BodyParams
-from ..episodes import MAX_OMEGA, MAX_V, guarded_step
+from ..body.dynamics import BodyParams
+from ..body.geometry import DEG, random_poses_around, rotation_distance, so3_log
 from ..evaluation import check_goal
-from ..geometry import DEG, random_poses_around, rotation_distance, so3_log
-from ..simulator import Simulator
+from ..sim.episodes import MAX_OMEGA, MAX_V, guarded_step
+from ..sim.simulator import Simulator
 
 __all__ = ["PoseStabilization"]
 

@@ -31,11 +31,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..body.dynamics import BodyParams
+from ..body.geometry import so3_exp
 from ..config import Config, ideal_eye_config
-from ..dynamics import BodyParams
-from ..episodes import Start, constant, fly
-from ..geometry import so3_exp
-from ..simulator import Simulator
+from ..sim.episodes import Start, constant, fly
+from ..sim.simulator import Simulator
 
 __all__ = [
     "BLOCKS",

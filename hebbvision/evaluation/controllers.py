@@ -8,7 +8,7 @@ unknown name, a law for the other dynamics order, or a checkpoint learned with a
 
 With eye faults (``eye.faults``) the known-geometry laws are built from the eye the engineer has
 (``eval.known_geometry_eye``): the nominal map (default), or the true eye as a calibration would give it
-(``eye_faults.calibrated_eye``, with the photoreceptors' gains and offsets undone: ``SensorCorrected``).
+(``eye.faults.calibrated_eye``, with the photoreceptors' gains and offsets undone: ``SensorCorrected``).
 A law name may choose for itself: ``pd@true``, ``photometric@nominal`` (labelled so in the summary), so
 one evaluation flies both on the same initial conditions. Learned laws always see the true eye they fly
 with.
@@ -24,9 +24,9 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from ..checkpoint import load_controller
 from ..control import available_laws, law_from_config, needs_nearness
-from ..eye_faults import calibrated_eye
+from ..eye.faults import calibrated_eye
+from ..runs.checkpoint import load_controller
 
 __all__ = [
     "EvalSetupError",

@@ -24,10 +24,10 @@ import numpy as np
 import torch
 
 from ..animation import FlightRecord
-from ..atomic import atomic_path
 from ..config import config_to_dict
-from ..provenance import code_version
-from ..rundir import write_json
+from ..runs.rundir import write_json
+from ..util.atomic import atomic_path
+from ..util.provenance import code_version
 from .controllers import EvalSetupError
 
 __all__ = ["ITEMS", "KEY_SKIPS", "ItemStore", "ResumeError", "controller_identity", "evaluation_key"]

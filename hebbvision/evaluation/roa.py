@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..geometry import DEG, random_poses_around, random_unit_vectors
+from ..body.geometry import DEG, random_poses_around, random_unit_vectors
 from .controllers import EvalSetupError
 from .stats import median_all, wilson_interval
 

@@ -4,7 +4,7 @@
     ok = success(traj, Criteria(rot_deg=1.0, trans_m=0.1, fraction=0.2, settle_window_s=1.0))  # (B,)
 
 Each step is the real loop (render -> photoreceptors -> controller -> dynamics), flown by the one
-episode runner (``hebbvision.episodes.fly``): the controller only sees ``y``, ``y_dot``, the goal image
+episode runner (``hebbvision.sim.episodes.fly``): the controller only sees ``y``, ``y_dot``, the goal image
 ``g`` and, if it is an oracle (photometric servo, exact flow), the true nearness ``mu``. Errors are
 measured against the goal pose of ``sim.goal()``: rotation as the geodesic angle ``||Log(r_goal^T r)||``
 in degrees, translation as ``|p - p_goal|`` in metres.
@@ -31,9 +31,9 @@ from dataclasses import dataclass
 
 import torch
 
+from ..body.geometry import DEG, rotation_distance
 from ..control import NoControl, needs_nearness
-from ..episodes import Start, controlled_by, fly
-from ..geometry import DEG, rotation_distance
+from ..sim.episodes import Start, controlled_by, fly
 
 __all__ = [
     "Criteria",

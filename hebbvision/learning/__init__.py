@@ -3,7 +3,7 @@ tensors by gradient descent: policy regression, forward-model regression), each 
 train program's one loop drives (``hebbvision.programs.train``)."""
 
 from ..config import Config
-from ..simulator import Simulator
+from ..sim.simulator import Simulator
 from .backprop import ForwardModelRegression, GradientLearner, PolicyRegression
 from .bootstrap import Bootstrapper, Episodes, Plan, batch_generator
 from .calibration import Reservoir, calibration_factor

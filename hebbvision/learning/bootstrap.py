@@ -13,12 +13,12 @@ from dataclasses import dataclass
 
 import torch
 
+from ..body.dynamics import BodyParams, BodyState, RigidBody
 from ..config import Config, ConfigError
 from ..control import TensorController, learned_controller
-from ..dynamics import BodyParams, BodyState, RigidBody
-from ..episodes import Start, constant, fly
-from ..interrupts import deferred_interrupts
-from ..simulator import Simulator
+from ..sim.episodes import Start, constant, fly
+from ..sim.simulator import Simulator
+from ..util.interrupts import deferred_interrupts
 from .calibration import Reservoir
 from .forming import form_masked_tensors, form_tensors, masked_prop9_correlations, prop9_correlations
 from .hebbian import HebbianAccumulator

@@ -14,11 +14,11 @@ from dataclasses import dataclass
 
 import torch
 
+from ..body.geometry import DEG, random_poses_around
 from ..config import Config, ideal_eye_config
 from ..control import law_from_config
-from ..episodes import Start, constant, fly
-from ..geometry import DEG, random_poses_around
-from ..simulator import Simulator
+from ..sim.episodes import Start, constant, fly
+from ..sim.simulator import Simulator
 
 __all__ = ["MOTIONS", "HeldOut", "known_geometry_cosines", "mean_cosine", "velocity_cosines"]
 

@@ -16,7 +16,7 @@ import torch
 
 from ..config import Config
 from ..control import TensorController
-from ..simulator import Simulator
+from ..sim.simulator import Simulator
 
 __all__ = ["Learner", "Snapshot"]
 

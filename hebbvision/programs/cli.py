@@ -16,8 +16,8 @@ import os
 import signal
 import sys
 
-from ..atomic import WriteError
-from ..interrupts import (
+from ..util.atomic import WriteError
+from ..util.interrupts import (
     deferred_interrupts,
     interrupts_seen,
     last_stop,
@@ -34,13 +34,13 @@ __all__ = [
 
 def user_errors() -> tuple[type[Exception], ...]:
     """Errors that mean bad input: reported in one line, exit status 2."""
-    from ..checkpoint import CheckpointError
     from ..config import ConfigError
     from ..evaluation import EvalSetupError
-    from ..eye import EyeError
-    from ..rundir import RunDirError
+    from ..eye.registry import EyeError
+    from ..runs.checkpoint import CheckpointError
+    from ..runs.rundir import RunDirError
     from ..scenes import WorldLoadError
-    from ..simulator import NoFreePoseError
+    from ..sim.simulator import NoFreePoseError
     from .table import TableError
 
     return (ConfigError, CheckpointError, EvalSetupError, EyeError, NoFreePoseError, RunDirError,

@@ -34,13 +34,13 @@ import matplotlib
 import torch
 from tqdm import tqdm
 
+from ..body.geometry import DEG, random_poses_around
 from ..config import Config, ConfigError, config_to_dict, with_subrays
 from ..control import law_from_config, make_law
 from ..evaluation import Criteria, closed_loop, final_errors, success
-from ..geometry import DEG, random_poses_around
 from ..learning import Bootstrapper, ForwardModelRegression, HeldOut, PolicyRegression, known_geometry_cosines
-from ..rundir import RunDir, claimed, open_writer, peak_rss_mb, write_json
-from ..simulator import Simulator
+from ..runs.rundir import RunDir, claimed, open_writer, peak_rss_mb, write_json
+from ..sim.simulator import Simulator
 from .options import parse_program
 
 matplotlib.use("Agg")  # headless: the figure goes to a file and TensorBoard
@@ -175,7 +175,7 @@ def _policy_flights(cfg, sim, budgets, score, record, bar) -> None:
 
 def compare(cfg: Config, opts: dict, out: str | os.PathLike | RunDir | None = None) -> dict:
     """Run the comparison of module docstring; returns (and writes) the results. ``out``: the run
-    directory (default: ``opts["out"]``, see ``hebbvision.rundir.RunDir``)."""
+    directory (default: ``opts["out"]``, see ``hebbvision.runs.rundir.RunDir``)."""
     unknown = set(opts["methods"]) - set(METHODS)
     if unknown:
         raise ConfigError(f"--methods {sorted(unknown)} is not allowed: any of {list(METHODS)}")

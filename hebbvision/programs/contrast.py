@@ -7,7 +7,7 @@ import dataclasses
 import json
 
 from ..control import contrast_report
-from ..simulator import Simulator
+from ..sim.simulator import Simulator
 from .options import parse_program
 
 __all__ = ["main"]

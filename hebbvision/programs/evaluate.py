@@ -27,8 +27,6 @@ from PIL import Image
 from tqdm import tqdm
 
 from ..animation import frame_schedule
-from ..atomic import disk_error
-from ..checkpoint import checkpoint_config, read_meta
 from ..config import Config, with_subrays
 from ..control import warn_if_unobservable
 from ..evaluation import (
@@ -45,8 +43,9 @@ from ..evaluation.certificate import probe
 from ..evaluation.figures import certificate_figure, convergent_figure, roa_figure
 from ..evaluation.items import ItemStore, controller_identity, evaluation_key
 from ..evaluation.table import basin_extent, level_table, markdown_table
-from ..eye_faults import eye_from_config
-from ..rundir import (
+from ..eye.faults import eye_from_config
+from ..runs.checkpoint import checkpoint_config, read_meta
+from ..runs.rundir import (
     RunDir,
     atomic_path,
     atomic_write_text,
@@ -57,9 +56,10 @@ from ..rundir import (
     sum_over_ranks,
     write_json,
 )
+from ..runs.tensorboard import figure_image, raised_by_tensorboard
 from ..scenes import world_from_config
-from ..simulator import Lighting, Simulator
-from ..tb import figure_image, raised_by_tensorboard
+from ..sim.simulator import Lighting, Simulator
+from ..util.atomic import disk_error
 from .fly import write_animations
 from .options import parse_program
 
@@ -112,7 +112,7 @@ def evaluate(
     writes DIR/summary.json, DIR/results.md, DIR/figures, DIR/tb on rank 0 and returns the summary ({} on
     other ranks).
 
-    ``out``: the run directory (``hebbvision.rundir.RunDir``; None: a fresh runs/eval-N); ``overwrite``
+    ``out``: the run directory (``hebbvision.runs.rundir.RunDir``; None: a fresh runs/eval-N); ``overwrite``
     replaces an earlier evaluation there; ``resume`` continues the interrupted one there, flying only the
     work items it did not finish (``hebbvision.evaluation.items``). Raises RunDirError / EvalSetupError /
     CheckpointError before any simulation if the setup is wrong.

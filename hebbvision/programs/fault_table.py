@@ -11,8 +11,8 @@ from pathlib import Path
 from PIL import Image
 
 from ..evaluation.faults import arms_from_summaries, fault_figure, fault_table, lighting_table
-from ..rundir import atomic_write_text
-from ..tb import figure_image
+from ..runs.rundir import atomic_write_text
+from ..runs.tensorboard import figure_image
 from .table import TableError
 
 __all__ = ["main", "tables"]

@@ -22,10 +22,10 @@ from tqdm import tqdm
 from ..animation import FlightAnimator, FlightRecorder, frame_schedule
 from ..config import with_subrays
 from ..evaluation import Level, build_controllers, check_goal, closed_loop, initial_poses
-from ..eye_faults import eye_from_config
-from ..rundir import RunDir
+from ..eye.faults import eye_from_config
+from ..runs.rundir import RunDir
 from ..scenes import world_from_config
-from ..simulator import Simulator
+from ..sim.simulator import Simulator
 from .options import parse_program
 
 __all__ = ["FlyOptions", "main", "write_animations"]

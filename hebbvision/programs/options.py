@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from ..config import Config, parse_args, require
 from ..control import available_laws
-from ..eye import available_eyes
+from ..eye.registry import available_eyes
 from ..render import available_raycasters
 from ..scenes import available_worlds
 

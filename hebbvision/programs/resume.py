@@ -13,8 +13,8 @@ from __future__ import annotations
 import fnmatch
 import os
 
-from ..checkpoint import checkpoint_config, read_meta, require_meta
 from ..config import Config, ConfigError, config_to_dict
+from ..runs.checkpoint import checkpoint_config, read_meta, require_meta
 
 __all__ = ["ALLOWED_WITH_FLAG", "EXECUTION_ONLY", "check_resume", "config_differences"]
 

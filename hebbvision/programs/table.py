@@ -13,7 +13,7 @@ from PIL import Image
 
 from ..evaluation.figures import in_figure_order, roa_figure
 from ..evaluation.table import markdown_table, merged_success_rates
-from ..tb import figure_image
+from ..runs.tensorboard import figure_image
 
 __all__ = ["TableError", "main"]
 

@@ -4,7 +4,7 @@ It drives a ``Learner`` (``hebbvision.learning``: Hebbian bootstrapping, or a ba
 batch, with a progress bar, TensorBoard (training scalars every batch; held-out cosines to the
 known-geometry law, the learner's own scalars, receptive-field images and histograms every
 ``bootstrap.log_every`` batches), atomic checkpoints every ``bootstrap.checkpoint_every`` batches, at
-the end and on a stop (Ctrl-C, SIGTERM, SIGUSR1: ``hebbvision.interrupts``), exact resume, summary.json
+the end and on a stop (Ctrl-C, SIGTERM, SIGUSR1: ``hebbvision.util.interrupts``), exact resume, summary.json
 and torch.distributed (torchrun: Hebbian sums add across ranks; every rank snapshots at the same batch
 counts, rank 0 writes). A write that fails (a full disk) is a ``WriteError`` saying how to go on: resume
 from the last checkpoint, or, when the run had none yet, run again (the run's files are then removed).
@@ -24,13 +24,17 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from ..atomic import WriteError, disk_error
-from ..checkpoint import CheckpointError, library_versions, load_checkpoint, require_meta, save_checkpoint
 from ..config import Config, ConfigError, config_yaml, with_subrays
 from ..control import law_entries, law_from_config, warn_if_unobservable
-from ..interrupts import stop_name, stop_status
 from ..learning import HeldOut, Learner, Snapshot, known_geometry_cosines, make_learner, velocity_cosines
-from ..rundir import (
+from ..runs.checkpoint import (
+    CheckpointError,
+    library_versions,
+    load_checkpoint,
+    require_meta,
+    save_checkpoint,
+)
+from ..runs.rundir import (
     RunDir,
     claimed,
     deferred_interrupts,
@@ -39,8 +43,10 @@ from ..rundir import (
     sum_over_ranks,
     write_json,
 )
-from ..simulator import Simulator
-from ..tb import raised_by_tensorboard, receptive_field_images
+from ..runs.tensorboard import raised_by_tensorboard, receptive_field_images
+from ..sim.simulator import Simulator
+from ..util.atomic import WriteError, disk_error
+from ..util.interrupts import stop_name, stop_status
 from .options import parse_program
 from .resume import check_resume
 
@@ -203,7 +209,7 @@ def train(
     """Learn A and B with ``bootstrap.method``; writes DIR/checkpoint.safetensors, DIR/summary.json,
     DIR/config.yaml, DIR/tb (rank 0) and returns the summary ({} on other ranks).
 
-    ``out``: the run directory (see ``hebbvision.rundir.RunDir``; None: a fresh runs/train-N, or with
+    ``out``: the run directory (see ``hebbvision.runs.rundir.RunDir``; None: a fresh runs/train-N, or with
     ``resume`` the checkpoint's directory, where the run continues); ``overwrite`` replaces an earlier
     training run there. ``resume`` is refused when ``cfg`` differs from the checkpoint's config in what
     defines the learned statistics, or in the keys that may change only when named in ``allow_changes``

@@ -7,10 +7,10 @@ from dataclasses import dataclass, field
 
 import torch
 
-from ..geometry import so3_exp
-from ..plotting import save_eye_image
-from ..rundir import RunDir
-from ..simulator import Simulator
+from ..body.geometry import so3_exp
+from ..runs.plotting import save_eye_image
+from ..runs.rundir import RunDir
+from ..sim.simulator import Simulator
 from .options import parse_program
 
 __all__ = ["OUTPUTS", "PROG", "ViewOptions", "main"]

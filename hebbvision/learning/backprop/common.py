@@ -50,11 +50,11 @@ import math
 import torch
 from torch import nn
 
-from ...checkpoint import CheckpointError
 from ...config import Config, ConfigError
 from ...control import TensorController, learned_controller
-from ...rundir import peak_rss_mb
-from ...simulator import Simulator
+from ...runs.checkpoint import CheckpointError
+from ...runs.rundir import peak_rss_mb
+from ...sim.simulator import Simulator
 from ..learner import Snapshot
 
 __all__ = ["DEFAULT_LR", "GradientLearner", "seeded"]

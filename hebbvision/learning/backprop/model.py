@@ -10,8 +10,8 @@ import torch
 from torch import nn
 
 from ...config import Config, ConfigError
-from ...interrupts import deferred_interrupts
-from ...simulator import Simulator
+from ...sim.simulator import Simulator
+from ...util.interrupts import deferred_interrupts
 from ..bootstrap import Bootstrapper, Episodes, Plan
 from ..forming import finish_tensors
 from .common import GradientLearner

@@ -8,11 +8,11 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from ...body.geometry import DEG, random_poses_around, so3_log
 from ...config import Config, ConfigError
 from ...control import learned_controller
-from ...episodes import Start, constant, fly
-from ...geometry import DEG, random_poses_around, so3_log
-from ...simulator import Goal, Simulator
+from ...sim.episodes import Start, constant, fly
+from ...sim.simulator import Goal, Simulator
 from ..bootstrap import batch_generator
 from ..heldout import mean_cosine
 from .common import GradientLearner, seeded

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .geometry import quat_to_matrix, se3_exp
+from ..body.geometry import quat_to_matrix, se3_exp
 
 __all__ = ["Lemma1Result", "lemma1_check"]
 

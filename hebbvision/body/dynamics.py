@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 
 import torch
 
-from .config import DynamicsConfig
+from ..config import DynamicsConfig
 from .geometry import quat_multiply, quat_normalize, quat_to_matrix, se3_exp
 
 __all__ = ["BodyParams", "BodyState", "NonFiniteStateError", "RigidBody", "check_finite"]

@@ -14,7 +14,7 @@ import functools
 import subprocess
 from pathlib import Path
 
-from . import __version__
+from .. import __version__
 
 __all__ = ["code_version"]
 

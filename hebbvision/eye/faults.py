@@ -21,8 +21,8 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from .config import EyeConfig, FaultConfig
-from .eye import Eye, SensorFaults, make_eye, map_from_config
+from ..config import EyeConfig, FaultConfig
+from .registry import Eye, SensorFaults, make_eye, map_from_config
 
 __all__ = ["apply_faults", "calibrated_eye", "eye_from_config", "fault_generator", "mirror_field"]
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .dynamics import NonFiniteStateError
+from ..body.dynamics import NonFiniteStateError
 from .simulator import Goal, Observation, Simulator
 
 __all__ = [

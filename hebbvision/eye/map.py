@@ -1,9 +1,9 @@
 """The eye map type: ommatidial directions (body frame +X front, +Y left, +Z up) with their geometry.
 
-An `Eye` is immutable (`hebbvision.eye` builds them: the registry, the eye files). Neighbours come from
-the spherical Delaunay triangulation (long edges dropped), solid angles from clipped spherical Voronoi
-cells, and the sparse ∇ and S = s × ∇ operators of MATH.md are built lazily and cached. A faulty true eye
-(`hebbvision.eye_faults`) carries its photoreceptor faults (`SensorFaults`) and its nominal map.
+An `Eye` is immutable (`hebbvision.eye.registry` builds them: the registry, the eye files). Neighbours
+come from the spherical Delaunay triangulation (long edges dropped), solid angles from clipped spherical
+Voronoi cells, and the sparse ∇ and S = s × ∇ operators of MATH.md are built lazily and cached. A faulty
+true eye (`hebbvision.eye.faults`) carries its photoreceptor faults (`SensorFaults`) and its nominal map.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from . import eye_operators as ops
+from . import operators as ops
 
 __all__ = ["FSEE_FWHM_FACTOR", "Eye", "EyeError", "SensorFaults", "make_eye", "same_direction"]
 
@@ -31,7 +31,7 @@ FSEE_FWHM_FACTOR = 1.1
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class SensorFaults:
-    """Per-ommatidium photoreceptor faults of a true eye (``hebbvision.eye_faults``), applied where the
+    """Per-ommatidium photoreceptor faults of a true eye (``hebbvision.eye.faults``), applied where the
     photoreceptor output is formed: ``y -> gain y + offset``, then ``stuck_value`` where ``stuck``."""
 
     gain: torch.Tensor

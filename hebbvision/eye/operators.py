@@ -1,6 +1,6 @@
 """Geometry behind an eye map: neighbours, solid angles and the sparse ∇ / S operators (MATH.md).
 
-Everything here is plain numpy/scipy on float64 and runs once per eye; `hebbvision.eye` wraps the
+Everything here is plain numpy/scipy on float64 and runs once per eye; `hebbvision.eye.registry` wraps the
 results in torch tensors. Angles are in radians, directions are unit vectors in the body frame.
 """
 

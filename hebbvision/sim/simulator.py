@@ -19,15 +19,15 @@ from dataclasses import dataclass
 
 import torch
 
-from .config import Config
-from .dynamics import BodyParams, BodyState, RigidBody
-from .eye import Eye, fibonacci
-from .eye_faults import eye_from_config
-from .geometry import matrix_to_quat, random_rotations
-from .optics import DivisiveAdaptation, Lighting, make_filter, quantize_8bit, shot_noise
-from .render.renderer import make_renderer
-from .render.world_switch import WorldRenderers
-from .scenes import World, world_from_config
+from ..body.dynamics import BodyParams, BodyState, RigidBody
+from ..body.geometry import matrix_to_quat, random_rotations
+from ..config import Config
+from ..eye.faults import eye_from_config
+from ..eye.optics import DivisiveAdaptation, Lighting, make_filter, quantize_8bit, shot_noise
+from ..eye.registry import Eye, fibonacci
+from ..render.renderer import make_renderer
+from ..render.world_switch import WorldRenderers
+from ..scenes import World, world_from_config
 
 __all__ = ["Goal", "Lighting", "NoFreePoseError", "Observation", "Simulator"]
 

@@ -5,9 +5,9 @@
   config.yaml written only once the run has started, a directory made for a run that never started
   removed again);
 - ``write_json`` / ``atomic_write_text``: summaries, tables and configs written atomically (the same
-  ``hebbvision.atomic`` writes that checkpoints use);
+  ``hebbvision.util.atomic`` writes that checkpoints use);
 - ``open_writer``: the TensorBoard writer of a run, with the resolved config as text (and the goal image);
-- ``deferred_interrupts`` (from ``hebbvision.interrupts``): Ctrl-C held back while a file that matters is
+- ``deferred_interrupts`` (from ``hebbvision.util.interrupts``): Ctrl-C held back while a file that matters is
   written;
 - ``peak_rss_mb``: peak memory of the process;
 - ``distributed``, ``sum_over_ranks``, ``gather_objects``: torch.distributed (torchrun) helpers.
@@ -32,12 +32,12 @@ from pathlib import Path
 import torch
 import torch.distributed as dist
 
-from . import __version__
-from .atomic import TEMP_SUFFIX, atomic_path, atomic_write_text
-from .config import Config, config_yaml, save_config
-from .interrupts import deferred_interrupts
-from .provenance import code_version
-from .tb import eye_image, quiet_writer_threads
+from .. import __version__
+from ..util.atomic import TEMP_SUFFIX, atomic_path, atomic_write_text
+from ..config import Config, config_yaml, save_config
+from ..util.interrupts import deferred_interrupts
+from ..util.provenance import code_version
+from .tensorboard import eye_image, quiet_writer_threads
 
 __all__ = [
     "LOCK_FILE",
@@ -71,7 +71,7 @@ _SIGNATURES = {
 _RUN_FILES = (RUN_FILE, "config.yaml", "summary.json", "tb", "figures", *_SIGNATURES)
 """Any of these: the directory holds a run."""
 _TEMPORARY = re.compile(r"\..+\.[a-z0-9_]{8}" + re.escape(TEMP_SUFFIX) + r"|\.tmp[A-Za-z0-9]{6}")
-"""Temporary files a killed writer leaves: hebbvision.atomic's (``.<name>.<8 random>.tmp``) and those of
+"""Temporary files a killed writer leaves: hebbvision.util.atomic's (``.<name>.<8 random>.tmp``) and those of
 writers that rename into place themselves, as safetensors' ``save_file`` did for checkpoints before they
 were serialized in memory (``.tmp<6 random>``, 165 MB for a paper-scale checkpoint)."""
 

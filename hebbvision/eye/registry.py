@@ -15,9 +15,9 @@ import numpy as np
 import trimesh
 from scipy.spatial import Delaunay
 
-from . import eye_operators as ops
-from .config import EyeConfig
-from .eye_map import FSEE_FWHM_FACTOR, Eye, EyeError, SensorFaults, make_eye, same_direction
+from ..config import EyeConfig
+from . import operators as ops
+from .map import FSEE_FWHM_FACTOR, Eye, EyeError, SensorFaults, make_eye, same_direction
 
 __all__ = [
     "FSEE_FWHM_FACTOR",
@@ -59,7 +59,7 @@ def get_eye(name: str, **kwargs) -> Eye:
 
 def map_from_config(eye: EyeConfig) -> Eye:
     """The registered eye map of an ``eye`` config section with its options, in its own order and
-    without faults (``hebbvision.eye_faults.eye_from_config`` applies both)."""
+    without faults (``hebbvision.eye.faults.eye_from_config`` applies both)."""
     options = {
         "icosphere": {"subdivisions": eye.subdivisions},
         "fibonacci": {"n": eye.n},

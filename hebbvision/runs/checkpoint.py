@@ -6,9 +6,9 @@ config (YAML), the eye map's identity (sha256 of its directions in order) and na
 calibration factors, progress counters and library versions. Writes are atomic: the file is serialized
 in memory, written to the project's own temporary name in the same directory, synced, then renamed, so a
 kill at any instant leaves the previous checkpoint or the new one, and nothing the clean-up of
-``hebbvision.rundir`` does not know (safetensors' own ``save_file`` writes through a temporary name of
+``hebbvision.runs.rundir`` does not know (safetensors' own ``save_file`` writes through a temporary name of
 its own, which a killed run left behind). Metadata is checked on every load as strictly as a config
-(``hebbvision.checkpoint_meta``): an edited field is refused, named.
+(``hebbvision.runs.checkpoint_meta``): an edited field is refused, named.
 """
 
 from __future__ import annotations
@@ -25,12 +25,12 @@ import trimesh
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save
 
-from . import __version__
-from .atomic import atomic_write_bytes
+from .. import __version__
+from ..util.atomic import atomic_write_bytes
 from .checkpoint_meta import KINDS, meta_problem
-from .config import Config, ConfigError, config_from_yaml
-from .control import law_from_entries, learned_controller
-from .eye_faults import eye_from_config
+from ..config import Config, ConfigError, config_from_yaml
+from ..control import law_from_entries, learned_controller
+from ..eye.faults import eye_from_config
 
 __all__ = [
     "FORMAT",
@@ -126,7 +126,7 @@ def read_meta(path: str | os.PathLike) -> dict:
 
 
 def _check_meta(path: Path, meta: dict, tensors: dict | None = None) -> None:
-    """CheckpointError naming the first invalid metadata field (``hebbvision.checkpoint_meta``)."""
+    """CheckpointError naming the first invalid metadata field (``hebbvision.runs.checkpoint_meta``)."""
     problem = meta_problem(meta, tensors)
     if problem is not None:
         raise CheckpointError(f"{path}: {problem} (edited?): {_REWRITE}")
@@ -209,7 +209,7 @@ def load_controller(
             f"n = {eye.n}): "
             "a learned tensor only fits the eye map and ommatidia order it was learned with; bootstrap "
             "again for this eye, or pass the eye from the checkpoint's config "
-            "(hebbvision.checkpoint.eye_from_checkpoint)"
+            "(hebbvision.runs.checkpoint.eye_from_checkpoint)"
         )
     return _controller(path, tensors, meta, cfg, device)
 

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from scipy.special import erf
 
-from hebbvision.eye import Eye
+from hebbvision.eye.registry import Eye
 
 __all__ = [
     "DivisiveAdaptation",

@@ -4,7 +4,7 @@ instead of believed: a negative batch counter resumed past the end of the run, a
 printed as a controller's name, a NaN gain, an ``n`` that is not the tensors' size.
 
 Fields a checkpoint lacks are not invented here (an older or hand-made checkpoint may lack some); the
-programs that need a field require it (``hebbvision.checkpoint.require_meta``). Standard library only.
+programs that need a field require it (``hebbvision.runs.checkpoint.require_meta``). Standard library only.
 """
 
 from __future__ import annotations
