@@ -8,12 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from hebbvision.eye.optics import (
-    FWHM_TO_SIGMA,
+from hebbvision.eye.acceptance import FWHM_TO_SIGMA, acceptance_subrays, exp_map
+from hebbvision.eye.photoreceptors import (
     LogNormalFilter,
     LowPassFilter,
-    acceptance_subrays,
-    exp_map,
     make_filter,
     quantize_8bit,
     shot_noise,

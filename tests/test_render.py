@@ -7,7 +7,7 @@ import torch
 from conftest import sphere_world
 
 from hebbvision.body.geometry import random_rotations, random_unit_vectors
-from hebbvision.eye.optics import acceptance_subrays
+from hebbvision.eye.acceptance import acceptance_subrays
 from hebbvision.eye.registry import get_eye
 from hebbvision.render.raycast import make_raycaster
 from hebbvision.render.renderer import make_renderer

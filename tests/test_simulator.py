@@ -204,7 +204,7 @@ def _flown(sim, r, p, policy, keep):
     seen, calls, cast_before = [], [], sim.views_cast
     flight = fly(sim, Start(r, p), 5, policy, keep=keep, nearness=True,
                  observe=lambda t, obs: seen.append((t, obs)), alongside=lambda: calls.append(1))  # fmt: skip
-    return flight, seen, calls, sim.views_cast - cast_before, sim.state, sim._y.clone()
+    return flight, seen, calls, sim.views_cast - cast_before, sim.state, sim.photoreceptors.y.clone()
 
 
 @pytest.mark.parametrize("backend", ["embree", "embree-mp"])

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ..eye.optics import acceptance_subrays
+from ..eye.acceptance import acceptance_subrays
 from .raycast import Hits, make_raycaster
 
 __all__ = ["RendererBase", "View"]

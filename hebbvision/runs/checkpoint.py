@@ -26,11 +26,11 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save
 
 from .. import __version__
-from ..util.atomic import atomic_write_bytes
-from .checkpoint_meta import KINDS, meta_problem
 from ..config import Config, ConfigError, config_from_yaml
 from ..control import law_from_entries, learned_controller
 from ..eye.faults import eye_from_config
+from ..util.atomic import atomic_write_bytes
+from .checkpoint_meta import KINDS, meta_problem
 
 __all__ = [
     "FORMAT",

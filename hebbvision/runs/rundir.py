@@ -33,8 +33,8 @@ import torch
 import torch.distributed as dist
 
 from .. import __version__
-from ..util.atomic import TEMP_SUFFIX, atomic_path, atomic_write_text
 from ..config import Config, config_yaml, save_config
+from ..util.atomic import TEMP_SUFFIX, atomic_path, atomic_write_text
 from ..util.interrupts import deferred_interrupts
 from ..util.provenance import code_version
 from .tensorboard import eye_image, quiet_writer_threads

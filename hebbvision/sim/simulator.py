@@ -5,11 +5,10 @@
     obs = sim.reset(*sim.random_free_poses(256))       # bodies at rest, clear of every surface
     obs = sim.step(tau, f)                             # (B, 3) body-frame torque and force
 
-Each step renders what every eye sees under the scene's illumination (``Lighting``: a global gain,
-offset and a slow ramp of the gain), applies the true eye's photoreceptor faults (``eye.sensor``: gain,
-offset, dead or stuck ommatidia), the light adaptation (``optics.adaptation``), the photoreceptor
-filter, quantizes to 8 bits (optionally adds shot noise), and estimates ``y_dot`` as the paper does: the
-finite difference ``(y(t) - y(t - dt)) / dt`` of what the eye reports.
+Each step renders what every eye sees and passes it through the photoreceptor stage
+(``hebbvision.eye.photoreceptors.Photoreceptors``: the scene's lighting, the true eye's sensor faults,
+light adaptation, the temporal filter, 8-bit quantization, shot noise), which also forms ``y_dot`` as
+the paper does: the finite difference ``(y(t) - y(t - dt)) / dt`` of what the eye reports.
 """
 
 from __future__ import annotations
@@ -23,8 +22,9 @@ from ..body.dynamics import BodyParams, BodyState, RigidBody
 from ..body.geometry import matrix_to_quat, random_rotations
 from ..config import Config
 from ..eye.faults import eye_from_config
-from ..eye.optics import DivisiveAdaptation, Lighting, make_filter, quantize_8bit, shot_noise
-from ..eye.registry import Eye, fibonacci
+from ..eye.map import Eye
+from ..eye.photoreceptors import Lighting, Photoreceptors
+from ..eye.registry import fibonacci
 from ..render.renderer import make_renderer
 from ..render.world_switch import WorldRenderers
 from ..scenes import World, world_from_config
@@ -68,7 +68,6 @@ class Simulator:
 
     def __init__(self, cfg: Config, world=None, eye: Eye | None = None, lighting: Lighting | None = None):
         self.cfg = cfg
-        self.lighting = lighting or Lighting()
         self.device = torch.device(cfg.run.device)
         self.dtype = getattr(torch, cfg.run.dtype)
         self.eye = eye if eye is not None else eye_from_config(cfg.eye)
@@ -80,12 +79,10 @@ class Simulator:
             check=cfg.dynamics.check_finite,
         )
         self.dt = cfg.dynamics.dt
+        self.photoreceptors = Photoreceptors(cfg.optics, self.dt, self.eye.sensor, lighting)
+        """The photoreceptor stage between the renderer and what ``reset`` and ``step`` return."""
         self._probe = fibonacci(256).directions.to(self.device, self.dtype)
         self.state: BodyState | None = None
-        self._y: torch.Tensor | None = None
-        self._filter = None
-        self._adaptation = None
-        self._steps = 0  # since the last reset: the lighting ramp's clock
         # bodies stopped (``stop``) are held at rest until reset; once rendered at their rest pose their
         # view is reused instead of cast again (an evaluation's bodies that left the box cost nothing)
         self._held: torch.Tensor | None = None  # (B,) bool
@@ -101,6 +98,11 @@ class Simulator:
         if world is not self.world:
             self._renderers.switch(world)
             self.state = None
+
+    @property
+    def lighting(self) -> Lighting:
+        """The scene's illumination (the photoreceptor stage's)."""
+        return self.photoreceptors.lighting
 
     @property
     def world(self) -> World | None:
@@ -175,40 +177,6 @@ class Simulator:
             "flight box."
         )
 
-    # ---- images --------------------------------------------------------------------------------
-    def _received(self, y: torch.Tensor, adaptation) -> torch.Tensor:
-        """The photoreceptors' input: the rendered ``y`` lit, through the faulty sensor, adapted."""
-        y = self.lighting.apply(y, self._steps * self.dt)
-        if self.eye.sensor is not None:
-            y = self.eye.sensor.apply(y)
-        return y if adaptation is None else adaptation(y)
-
-    def _report(self, y: torch.Tensor) -> torch.Tensor:
-        """What the photoreceptors report: received, filtered, then quantized, then noisy."""
-        return self._sense(self._filter(self._received(y, self._adaptation)))
-
-    def _sense(self, out: torch.Tensor) -> torch.Tensor:
-        """Quantized, then noisy, as configured."""
-        if self.cfg.optics.quantize:
-            out = quantize_8bit(out)
-        if self.cfg.optics.shot_noise_photons > 0:
-            out = shot_noise(out, self.cfg.optics.shot_noise_photons)
-        return out
-
-    def _new_filter(self):
-        o = self.cfg.optics
-        params = {
-            "lognormal": {"peak_time": o.peak_time, "sigma": o.sigma},
-            "lowpass": {"tau": o.lowpass_tau},
-        }.get(o.filter, {})
-        return make_filter(o.filter, self.dt, **params)
-
-    def _new_adaptation(self):
-        o = self.cfg.optics
-        if o.adaptation == "none":
-            return None
-        return DivisiveAdaptation(self.dt, o.adaptation_tau, o.adaptation_level)
-
     def goal(self, rotation: torch.Tensor | None = None, position: torch.Tensor | None = None) -> Goal:
         """The goal image at a pose (default: the world's goal position, identity attitude), as the eye
         reports it after resting there (adapted, and the filter's steady state is its input) in the light
@@ -217,11 +185,7 @@ class Simulator:
         p = torch.as_tensor(self.world.goal_position if position is None else position)
         p = p.to(self.device, self.dtype)
         view = self.renderer.render(r[None], p[None])
-        steps, self._steps = self._steps, 0
-        y = self._received(view.y, self._new_adaptation())[0]
-        self._steps = steps
-        y = quantize_8bit(y) if self.cfg.optics.quantize else y
-        return Goal(y=y, mu=view.mu[0], rotation=r, position=p)
+        return Goal(y=self.photoreceptors.steady(view.y)[0], mu=view.mu[0], rotation=r, position=p)
 
     def _start_state(self, rotation, position, omega, v) -> BodyState:
         """(k, 3, 3), (k, 3) world poses -> bodies there, at rest unless body-frame ``omega``, ``v`` given."""
@@ -245,7 +209,7 @@ class Simulator:
         self.state = self._start_state(rotation, position, omega, v)
         self._held = self._seen_held = None
         y, mu = self._render(nearness)
-        y = self._first_image(y)
+        y = self.photoreceptors.reset(y)
         return Observation(y, torch.zeros_like(y), mu, self.state)
 
     def reset_bodies(
@@ -265,11 +229,7 @@ class Simulator:
         (``y_dot`` zero)."""
         if self.state is None:
             raise RuntimeError("call reset(rotation, position) before reset_bodies()")
-        if self._adaptation is not None:  # refused before anything changes
-            raise ValueError(
-                "reset_bodies (the vector environment's autoreset) cannot restart the light adaptation of "
-                "some bodies only: set optics.adaptation none, or reset all bodies with reset()"
-            )
+        self.photoreceptors.require_row_resets()  # refused before anything changes
         rows = bodies.to(self.device).nonzero().squeeze(-1)  # a host round trip, at resets only
         new = self._start_state(rotation, position, omega, v)
         fields = ("q", "p", "omega", "v")
@@ -281,10 +241,7 @@ class Simulator:
         if self._held is not None:  # released; their next step renders them
             self._held = self._held.index_fill(0, rows, False)
             self._seen_held = self._seen_held.index_fill(0, rows, False)
-        received = self._received(view.y, None)
-        self._filter.reset_rows(rows, received)
-        y = self._sense(received)  # a unit-gain filter's steady-state output is its input
-        self._y = self._y.index_copy(0, rows, y)
+        y = self.photoreceptors.reset_rows(rows, view.y)
         return Observation(y, torch.zeros_like(y), view.mu, new)
 
     def step(self, a: torch.Tensor, b: torch.Tensor, nearness: bool = True) -> Observation:
@@ -300,28 +257,13 @@ class Simulator:
             self.state = BodyState(*(torch.where(held, getattr(before, k), getattr(self.state, k))
                                      for k in ("q", "p", "omega", "v")))  # fmt: skip
         rendered, mu = self._render(nearness)
-        return Observation(*self._next_image(rendered), mu, self.state)
+        return Observation(*self.photoreceptors.step(rendered), mu, self.state)
 
     def _advance(self, state: BodyState, a: torch.Tensor, b: torch.Tensor) -> BodyState:
         """One dt of the dynamics (dynamics.order: torque and force, or commanded velocities)."""
         if self.cfg.dynamics.order == "second":
             return self.body.step(state, a, b)
         return self.body.step_velocity(state, a, b)
-
-    def _first_image(self, rendered: torch.Tensor) -> torch.Tensor:
-        """(B, n) the reset's view -> what the eye reports; the filters start at their steady state."""
-        self._steps = 0
-        self._filter, self._adaptation = self._new_filter(), self._new_adaptation()
-        self._y = self._report(rendered)
-        return self._y
-
-    def _next_image(self, rendered: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, n) a step's view -> y, y_dot (B, n) the eye reports, y_dot the finite difference over dt."""
-        self._steps += 1
-        y = self._report(rendered)
-        y_dot = (y - self._y) / self.dt
-        self._y = y
-        return y, y_dot
 
     def constant_trajectory(
         self,
@@ -358,11 +300,11 @@ class Simulator:
         ys, mus = view.y.reshape(count, bodies, -1), view.mu.reshape(count, bodies, -1)
         # from here what reset and step do with each view
         self.state, self._held, self._seen_held = states[0], None, None
-        y = self._first_image(ys[0])
+        y = self.photoreceptors.reset(ys[0])
         out = [Observation(y, torch.zeros_like(y), mus[0], states[0])]
         for t in range(1, count):
             self.state = states[t]
-            out.append(Observation(*self._next_image(ys[t]), mus[t], states[t]))
+            out.append(Observation(*self.photoreceptors.step(ys[t]), mus[t], states[t]))
         self._view = (ys[-1], mus[-1], nearness)
         self.views_cast += count * bodies
         return out

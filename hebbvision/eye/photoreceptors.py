@@ -1,5 +1,10 @@
-"""Ommatidial optics and photoreceptors: Gaussian acceptance sub-rays, temporal filters, 8-bit
-quantisation and photon noise. Filters are small stateful torch modules on batches (B, n)."""
+"""The photoreceptor stage, between the renderer and the controller: what the eye reports of the luminance
+rendered along its ommatidia. ``Photoreceptors`` runs the stage on batches (B, n), in this order: the
+scene's lighting (``Lighting``), the true eye's sensor faults (``SensorFaults``), the light adaptation
+(``DivisiveAdaptation``), the temporal filter (``make_filter``: log-normal, low-pass or none), 8-bit
+quantization and photon shot noise; ``y_dot`` is the finite difference of what it reports, as in the
+paper. The filters are small stateful torch modules.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +16,8 @@ import numpy as np
 import torch
 from scipy.special import erf
 
-from hebbvision.eye.registry import Eye
+from ..config import OpticsConfig
+from .map import SensorFaults
 
 __all__ = [
     "DivisiveAdaptation",
@@ -19,60 +25,12 @@ __all__ = [
     "Lighting",
     "LogNormalFilter",
     "LowPassFilter",
-    "acceptance_subrays",
+    "Photoreceptors",
     "available_filters",
-    "exp_map",
     "make_filter",
     "quantize_8bit",
     "shot_noise",
 ]
-
-FWHM_TO_SIGMA = 1.0 / (2.0 * math.sqrt(2.0 * math.log(2.0)))
-"""σ = FWHM / (2 √(2 ln 2)) for a Gaussian."""
-
-
-def _tangent_basis(axes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Two (n, 3) orthonormal tangent vectors at each of the (n, 3) unit axes."""
-    helper = torch.zeros_like(axes)
-    use_x = axes[:, 2].abs() > 0.9
-    helper[:, 2] = (~use_x).to(axes.dtype)
-    helper[:, 0] = use_x.to(axes.dtype)
-    e1 = torch.linalg.cross(helper, axes)
-    e1 = e1 / e1.norm(dim=-1, keepdim=True)
-    return e1, torch.linalg.cross(axes, e1)
-
-
-def exp_map(axes: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
-    """(n, k, 3) unit directions at geodesic distance |offset| from each axis (n, 3) along the
-    tangent offsets (n, k, 2) expressed in a fixed orthonormal tangent basis (radians)."""
-    e1, e2 = _tangent_basis(axes)
-    tangent = offsets[..., :1] * e1[:, None] + offsets[..., 1:] * e2[:, None]  # (n, k, 3)
-    r = offsets.norm(dim=-1, keepdim=True)
-    # sin(r)/r → 1 as r → 0: guard the division so the axis itself maps to itself.
-    sinc = torch.where(r > 1e-12, torch.sin(r) / r.clamp_min(1e-12), torch.ones_like(r))
-    return torch.cos(r) * axes[:, None] + sinc * tangent
-
-
-def acceptance_subrays(eye: Eye, k: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
-    """(n, k, 3) sub-ray directions and (n, k) weights (sum 1 per ommatidium) for Gaussian acceptance.
-
-    Each ommatidium i integrates an isotropic 2D Gaussian of FWHM Δρ_i around its axis: tangent offsets
-    (x, y) ~ N(0, σ_i² I) (so the angular radius is Rayleigh distributed), mapped onto the sphere with
-    the exponential map, equal weights (a Monte Carlo quadrature). k = 1 is the axis alone. The draws
-    come from a CPU generator seeded with `seed`, so the same eye and seed give the same rays on any
-    device; results are float64 on the eye's device.
-    """
-    if k < 1:
-        raise ValueError(f"k must be >= 1, got {k}")
-    axes = eye.directions.detach().cpu().double()
-    weights = torch.full((eye.n, k), 1.0 / k, dtype=torch.float64)
-    if k == 1:
-        return axes[:, None].clone().to(eye.directions.device), weights.to(eye.directions.device)
-    generator = torch.Generator().manual_seed(seed)
-    sigma = eye.acceptance_fwhm.detach().cpu().double() * FWHM_TO_SIGMA
-    offsets = torch.randn(eye.n, k, 2, generator=generator, dtype=torch.float64) * sigma[:, None, None]
-    rays = exp_map(axes, offsets)
-    return rays.to(eye.directions.device), weights.to(eye.directions.device)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -264,3 +222,105 @@ def shot_noise(
     std = (y.clamp_min(0.0) / photons_per_unit).sqrt()
     noise = torch.randn(y.shape, generator=generator, device=y.device, dtype=y.dtype)
     return (y + std * noise).clamp(0.0, 1.0)
+
+
+# ---------------------------------------------------------------------------------------------------
+# The stage
+# ---------------------------------------------------------------------------------------------------
+class Photoreceptors:
+    """The photoreceptors of B bodies: rendered luminance (B, n) -> what the eye reports, and its
+    ``y_dot``. ``reset`` starts every body's filter and adaptation at the steady state of its view,
+    ``step`` advances one ``dt``; the lighting's ramp runs on the time since the last ``reset``."""
+
+    def __init__(
+        self,
+        optics: OpticsConfig,
+        dt: float,
+        sensor: SensorFaults | None = None,
+        lighting: Lighting | None = None,
+    ):
+        self.optics, self.dt, self.sensor = optics, dt, sensor
+        self.lighting = lighting or Lighting()
+        self._filter = None
+        self._adaptation: DivisiveAdaptation | None = None
+        self._steps = 0  # since the last reset: the lighting ramp's clock
+        self.y: torch.Tensor | None = None
+        """(B, n) what the eye reported last (None before the first reset)."""
+
+    def require_row_resets(self) -> None:
+        """Raise ValueError unless ``reset_rows`` can be used: not with the light adaptation on (its
+        running mean belongs to the whole image stream, not to single bodies)."""
+        if self._adaptation is not None:
+            raise ValueError(
+                "reset_bodies (the vector environment's autoreset) cannot restart the light adaptation of "
+                "some bodies only: set optics.adaptation none, or reset all bodies with reset()"
+            )
+
+    def _received(self, y: torch.Tensor, adaptation, steps: int) -> torch.Tensor:
+        """The photoreceptors' input ``steps`` dt after the reset: the rendered ``y`` lit, through the
+        faulty sensor, adapted."""
+        y = self.lighting.apply(y, steps * self.dt)
+        if self.sensor is not None:
+            y = self.sensor.apply(y)
+        return y if adaptation is None else adaptation(y)
+
+    def _report(self, y: torch.Tensor) -> torch.Tensor:
+        """What the photoreceptors report: received, filtered, then quantized, then noisy."""
+        return self._sense(self._filter(self._received(y, self._adaptation, self._steps)))
+
+    def _sense(self, out: torch.Tensor) -> torch.Tensor:
+        """Quantized, then noisy, as configured."""
+        if self.optics.quantize:
+            out = quantize_8bit(out)
+        if self.optics.shot_noise_photons > 0:
+            out = shot_noise(out, self.optics.shot_noise_photons)
+        return out
+
+    def _new_filter(self) -> torch.nn.Module:
+        o = self.optics
+        params = {
+            "lognormal": {"peak_time": o.peak_time, "sigma": o.sigma},
+            "lowpass": {"tau": o.lowpass_tau},
+        }.get(o.filter, {})
+        return make_filter(o.filter, self.dt, **params)
+
+    def _new_adaptation(self) -> DivisiveAdaptation | None:
+        o = self.optics
+        if o.adaptation == "none":
+            return None
+        return DivisiveAdaptation(self.dt, o.adaptation_tau, o.adaptation_level)
+
+    def steady(self, rendered: torch.Tensor) -> torch.Tensor:
+        """(B, n) -> what the eye reports after resting in front of ``rendered`` in the light at the
+        start of a run (adapted, the filter's steady state is its input); quantized, no noise. The
+        stage's state is left as it is (the goal image)."""
+        y = self._received(rendered, self._new_adaptation(), 0)
+        return quantize_8bit(y) if self.optics.quantize else y
+
+    def reset(self, rendered: torch.Tensor) -> torch.Tensor:
+        """(B, n) the view at a reset -> what the eye reports; filters and adaptation start at their
+        steady state, the lighting's clock at 0."""
+        self._steps = 0
+        self._filter, self._adaptation = self._new_filter(), self._new_adaptation()
+        self.y = self._report(rendered)
+        return self.y
+
+    def step(self, rendered: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, n) the view one dt later -> y, y_dot (B, n): what the eye reports, and the finite
+        difference ``(y(t) - y(t - dt)) / dt``."""
+        self._steps += 1
+        y = self._report(rendered)
+        y_dot = (y - self.y) / self.dt
+        self.y = y
+        return y, y_dot
+
+    def reset_rows(self, rows: torch.Tensor, rendered: torch.Tensor) -> torch.Tensor:
+        """Restart the bodies ``rows`` (k,) at the steady state of their views (k, n) -> what they report
+        (their next ``y_dot`` starts from it); the other bodies keep their filter history and last
+        report (``require_row_resets``)."""
+        self.require_row_resets()
+        received = self._received(rendered, None, self._steps)
+        self._filter.reset_rows(rows, received)
+        y = self._sense(received)  # a unit-gain filter's steady-state output is its input
+        self.y = self.y.index_copy(0, rows, y)
+        return y

@@ -1,0 +1,59 @@
+"""The eye's optical front end: the Gaussian acceptance of each ommatidium as sub-rays for the renderer
+(a Monte Carlo quadrature of the acceptance cone on the sphere)."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .map import Eye
+
+__all__ = ["FWHM_TO_SIGMA", "acceptance_subrays", "exp_map"]
+
+FWHM_TO_SIGMA = 1.0 / (2.0 * math.sqrt(2.0 * math.log(2.0)))
+"""σ = FWHM / (2 √(2 ln 2)) for a Gaussian."""
+
+
+def _tangent_basis(axes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two (n, 3) orthonormal tangent vectors at each of the (n, 3) unit axes."""
+    helper = torch.zeros_like(axes)
+    use_x = axes[:, 2].abs() > 0.9
+    helper[:, 2] = (~use_x).to(axes.dtype)
+    helper[:, 0] = use_x.to(axes.dtype)
+    e1 = torch.linalg.cross(helper, axes)
+    e1 = e1 / e1.norm(dim=-1, keepdim=True)
+    return e1, torch.linalg.cross(axes, e1)
+
+
+def exp_map(axes: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+    """(n, k, 3) unit directions at geodesic distance |offset| from each axis (n, 3) along the
+    tangent offsets (n, k, 2) expressed in a fixed orthonormal tangent basis (radians)."""
+    e1, e2 = _tangent_basis(axes)
+    tangent = offsets[..., :1] * e1[:, None] + offsets[..., 1:] * e2[:, None]  # (n, k, 3)
+    r = offsets.norm(dim=-1, keepdim=True)
+    # sin(r)/r → 1 as r → 0: guard the division so the axis itself maps to itself.
+    sinc = torch.where(r > 1e-12, torch.sin(r) / r.clamp_min(1e-12), torch.ones_like(r))
+    return torch.cos(r) * axes[:, None] + sinc * tangent
+
+
+def acceptance_subrays(eye: Eye, k: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """(n, k, 3) sub-ray directions and (n, k) weights (sum 1 per ommatidium) for Gaussian acceptance.
+
+    Each ommatidium i integrates an isotropic 2D Gaussian of FWHM Δρ_i around its axis: tangent offsets
+    (x, y) ~ N(0, σ_i² I) (so the angular radius is Rayleigh distributed), mapped onto the sphere with
+    the exponential map, equal weights (a Monte Carlo quadrature). k = 1 is the axis alone. The draws
+    come from a CPU generator seeded with `seed`, so the same eye and seed give the same rays on any
+    device; results are float64 on the eye's device.
+    """
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    axes = eye.directions.detach().cpu().double()
+    weights = torch.full((eye.n, k), 1.0 / k, dtype=torch.float64)
+    if k == 1:
+        return axes[:, None].clone().to(eye.directions.device), weights.to(eye.directions.device)
+    generator = torch.Generator().manual_seed(seed)
+    sigma = eye.acceptance_fwhm.detach().cpu().double() * FWHM_TO_SIGMA
+    offsets = torch.randn(eye.n, k, 2, generator=generator, dtype=torch.float64) * sigma[:, None, None]
+    rays = exp_map(axes, offsets)
+    return rays.to(eye.directions.device), weights.to(eye.directions.device)
