@@ -19,8 +19,8 @@ from hebbvision.evaluation.faults import (
     lighting_table,
 )
 from hebbvision.eye.faults import apply_faults, calibrated_eye, eye_from_config
-from hebbvision.eye.operators import tangent_basis
 from hebbvision.eye.registry import get_eye
+from hebbvision.eye.sphere import tangent_basis
 from hebbvision.runs.tensorboard import figure_image
 from hebbvision.sim.simulator import Lighting, Simulator
 

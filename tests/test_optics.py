@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from hebbvision.eye.acceptance import FWHM_TO_SIGMA, acceptance_subrays, exp_map
+from hebbvision.eye.acceptance import FWHM_TO_SIGMA, acceptance_subrays, offset_directions
 from hebbvision.eye.photoreceptors import (
     LogNormalFilter,
     LowPassFilter,
@@ -54,7 +54,7 @@ def test_point_spread_fwhm_matches_acceptance(small_eye):
     radius = torch.randn(12, 20_000, generator=gen, dtype=torch.float64).abs() * sigma[:, None]
     theta = torch.rand(12, 20_000, generator=gen, dtype=torch.float64) * 2 * math.pi
     offsets = torch.stack([radius * theta.cos(), radius * theta.sin()], dim=-1)
-    wrong = _fwhm_from_median(small_eye.directions, exp_map(small_eye.directions, offsets))
+    wrong = _fwhm_from_median(small_eye.directions, offset_directions(small_eye.directions, offsets))
     assert not torch.allclose(wrong, small_eye.acceptance_fwhm, rtol=0.05)
     assert torch.allclose(wrong / small_eye.acceptance_fwhm, torch.tensor(0.573).double(), atol=0.02)
 

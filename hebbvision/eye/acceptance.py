@@ -8,33 +8,20 @@ import math
 import torch
 
 from .map import Eye
+from .sphere import exp_map, tangent_basis
 
-__all__ = ["FWHM_TO_SIGMA", "acceptance_subrays", "exp_map"]
+__all__ = ["FWHM_TO_SIGMA", "acceptance_subrays", "offset_directions"]
 
 FWHM_TO_SIGMA = 1.0 / (2.0 * math.sqrt(2.0 * math.log(2.0)))
 """σ = FWHM / (2 √(2 ln 2)) for a Gaussian."""
 
 
-def _tangent_basis(axes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Two (n, 3) orthonormal tangent vectors at each of the (n, 3) unit axes."""
-    helper = torch.zeros_like(axes)
-    use_x = axes[:, 2].abs() > 0.9
-    helper[:, 2] = (~use_x).to(axes.dtype)
-    helper[:, 0] = use_x.to(axes.dtype)
-    e1 = torch.linalg.cross(helper, axes)
-    e1 = e1 / e1.norm(dim=-1, keepdim=True)
-    return e1, torch.linalg.cross(axes, e1)
-
-
-def exp_map(axes: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+def offset_directions(axes: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
     """(n, k, 3) unit directions at geodesic distance |offset| from each axis (n, 3) along the
-    tangent offsets (n, k, 2) expressed in a fixed orthonormal tangent basis (radians)."""
-    e1, e2 = _tangent_basis(axes)
+    tangent offsets (n, k, 2) expressed in the tangent basis of ``sphere.tangent_basis`` (radians)."""
+    e1, e2 = tangent_basis(axes)
     tangent = offsets[..., :1] * e1[:, None] + offsets[..., 1:] * e2[:, None]  # (n, k, 3)
-    r = offsets.norm(dim=-1, keepdim=True)
-    # sin(r)/r → 1 as r → 0: guard the division so the axis itself maps to itself.
-    sinc = torch.where(r > 1e-12, torch.sin(r) / r.clamp_min(1e-12), torch.ones_like(r))
-    return torch.cos(r) * axes[:, None] + sinc * tangent
+    return exp_map(axes[:, None], tangent, angle=offsets.norm(dim=-1, keepdim=True))
 
 
 def acceptance_subrays(eye: Eye, k: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -55,5 +42,5 @@ def acceptance_subrays(eye: Eye, k: int, seed: int = 0) -> tuple[torch.Tensor, t
     generator = torch.Generator().manual_seed(seed)
     sigma = eye.acceptance_fwhm.detach().cpu().double() * FWHM_TO_SIGMA
     offsets = torch.randn(eye.n, k, 2, generator=generator, dtype=torch.float64) * sigma[:, None, None]
-    rays = exp_map(axes, offsets)
+    rays = offset_directions(axes, offsets)
     return rays.to(eye.directions.device), weights.to(eye.directions.device)

@@ -23,6 +23,7 @@ import torch
 
 from ..config import EyeConfig, FaultConfig
 from .registry import Eye, SensorFaults, make_eye, map_from_config
+from .sphere import exp_map, sinc_pi, tangent_part
 
 __all__ = ["apply_faults", "calibrated_eye", "eye_from_config", "fault_generator", "mirror_field"]
 
@@ -40,17 +41,6 @@ def fault_generator(kind: str, seed: int) -> torch.Generator:
     return torch.Generator().manual_seed(int.from_bytes(digest[:7], "little"))
 
 
-def _tangent(d: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """(n, 3) v projected on the tangent planes of the unit directions d."""
-    return v - (v * d).sum(-1, keepdim=True) * d
-
-
-def _move(d: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    """(n, 3) the points at geodesic distance |t| from d along the tangent vectors t (exponential map)."""
-    r = t.norm(dim=-1, keepdim=True)
-    return torch.cos(r) * d + torch.sinc(r / torch.pi) * t
-
-
 def mirror_field(d: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
     """(n, 3) a random smooth tangent field at the directions d: a polynomial vector field of degree
     ``MIRROR_DEGREE`` with standard normal coefficients, projected on the tangent planes, unit RMS."""
@@ -62,7 +52,7 @@ def mirror_field(d: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
                 monomials.append(x**i * y**j * z ** (degree - i - j))
     basis = torch.stack(monomials, -1)  # (n, M)
     coef = torch.randn(basis.shape[1], 3, generator=generator, dtype=torch.float64)
-    t = _tangent(d, basis @ coef)
+    t = tangent_part(d, basis @ coef)
     return t / t.square().sum(-1).mean().sqrt()
 
 
@@ -84,9 +74,9 @@ def apply_faults(nominal: Eye, faults: Sequence[FaultConfig]) -> Eye:
         gen = fault_generator(f.kind, f.seed)
         if f.kind == "jitter":  # an isotropic 3D normal projected on the tangent plane: sigma per axis
             noise = torch.randn(n, 3, generator=gen, dtype=torch.float64)
-            d = _move(d, _tangent(d, noise) * np.radians(f.level))
+            d = exp_map(d, tangent_part(d, noise) * np.radians(f.level), sinc=sinc_pi)
         elif f.kind == "mirror":
-            d = _move(d, mirror_field(d, gen) * np.radians(f.level))
+            d = exp_map(d, mirror_field(d, gen) * np.radians(f.level), sinc=sinc_pi)
         elif f.kind == "acceptance":
             fwhm = fwhm * torch.exp(f.level * torch.randn(n, generator=gen, dtype=torch.float64))
         elif f.kind == "gain":

@@ -12,6 +12,8 @@ import numpy as np
 import torch
 from scipy.spatial import ConvexHull, SphericalVoronoi, cKDTree
 
+from .sphere import log_map, tangent_basis
+
 __all__ = [
     "apply_operator",
     "clipped_voronoi_areas",
@@ -20,10 +22,8 @@ __all__ = [
     "fibonacci_sphere",
     "flatten_operator",
     "gradient_coefficients",
-    "log_map",
     "mean_neighbor_angles",
     "sparse_operator",
-    "tangent_basis",
 ]
 
 MAX_EDGE_RATIO = 2.5
@@ -109,26 +109,6 @@ def clipped_voronoi_areas(
         return kept * (4.0 * np.pi / quadrature_points)
     fraction = np.where(total > 0, kept / np.maximum(total, 1.0), 1.0)
     return exact * fraction
-
-
-def tangent_basis(directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two (n, 3) arrays e1, e2: an orthonormal basis of the tangent plane at each direction."""
-    helper = np.zeros_like(directions)
-    use_x = np.abs(directions[:, 2]) > 0.9
-    helper[~use_x, 2] = 1.0
-    helper[use_x, 0] = 1.0
-    e1 = np.cross(helper, directions)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    return e1, np.cross(directions, e1)
-
-
-def log_map(base: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """(E, 3) tangent vectors at `base` pointing to `target` (both (E, 3)) with length = the angle."""
-    cos = np.sum(base * target, axis=1, keepdims=True)
-    perp = target - cos * base
-    norm = np.linalg.norm(perp, axis=1, keepdims=True)
-    angle = np.arctan2(norm, cos)
-    return perp * (angle / np.maximum(norm, 1e-300))
 
 
 def _second_ring(edges: np.ndarray, n: int, min_neighbors: int) -> np.ndarray:

@@ -18,6 +18,7 @@ from scipy.spatial import Delaunay
 from ..config import EyeConfig
 from . import operators as ops
 from .map import FSEE_FWHM_FACTOR, Eye, EyeError, SensorFaults, make_eye, same_direction
+from .sphere import tangent_basis
 
 __all__ = [
     "FSEE_FWHM_FACTOR",
@@ -127,7 +128,7 @@ def irregular(n: int = 300, seed: int = 0, squeeze: float = 0.5) -> Eye:
     side = d[:, 1:] / np.maximum(np.linalg.norm(d[:, 1:], axis=1, keepdims=True), 1e-12)
     d = np.concatenate([np.cos(warped)[:, None], np.sin(warped)[:, None] * side], axis=1)
     spacing = ops.mean_neighbor_angles(d, ops.delaunay_edges(d))
-    e1, e2 = ops.tangent_basis(d)
+    e1, e2 = tangent_basis(d)
     offsets = np.random.default_rng(seed).normal(size=(n, 2)) * 0.3 * spacing[:, None]
     d = d + offsets[:, :1] * e1 + offsets[:, 1:] * e2
     return make_eye(f"irregular{n}", d / np.linalg.norm(d, axis=1, keepdims=True))
