@@ -150,29 +150,30 @@ def config_from_yaml(text: str, source: str, sections: tuple[str, ...] | None = 
         raise ConfigError(f"{source}: {err}") from None
 
 
-def parse_args(argv: list[str] | None, prog: str, description: str, extra=None) -> tuple[Config, dict]:
-    """Parse a program's command line: returns the Config and the program's own options.
+def parse_args(argv: list[str] | None, prog: str, description: str, options: type | None = None):
+    """Parse a program's command line: returns the Config and the program's own options, an instance of
+    the dataclass ``options`` (None without one).
 
-    ``extra``: the program's options dataclass (``--out``, ...; one docstring per field, shown by
-    ``--help``), added at the top level beside the config sections, or a function that adds options to
-    the parser, or a tuple of those. A boolean option given alone (``--overwrite``) means true. Value
-    errors exit with status 2 and a message naming the key, as jsonargparse does for unknown keys and
-    wrong types.
+    ``options``: the program's options dataclass (``--out``, ...; one docstring per field, shown by
+    ``--help``), added at the top level beside the config sections. A field whose metadata has
+    ``"append"`` (its help text) is a repeatable string option: ``--checkpoint A --checkpoint B`` gives
+    ``["A", "B"]``. A boolean option given alone (``--overwrite``) means true. Value errors exit with
+    status 2 and a message naming the key, as jsonargparse does for unknown keys and wrong types.
     """
     parser = build_parser(prog, description)
-    extras = extra if isinstance(extra, tuple) else (extra,)
-    for item in extras:
-        if isinstance(item, type):
-            parser.add_class_arguments(item, None, instantiate=False)
-        elif item is not None:
-            item(parser)
-    flags = _boolean_options([c for c in extras if isinstance(c, type)])
+    classes = [] if options is None else [options]
+    for cls in classes:
+        appended = {f.name: f.metadata["append"] for f in dataclasses.fields(cls) if "append" in f.metadata}
+        parser.add_class_arguments(cls, None, instantiate=False, skip=set(appended) or None)
+        for name, help_text in appended.items():
+            parser.add_argument(f"--{name}", action="append", type=str, default=None, help=help_text)
+    flags = _boolean_options(classes)
     argv = _normalized(list(sys.argv[1:] if argv is None else argv), flags)
     values = _parse_raising(parser, argv).as_dict()
     names = sections()
     cfg = config_from_dict({k: v for k, v in values.items() if k in names})
-    options = {k: v for k, v in values.items() if k not in names and k != "config"}
-    return cfg, options
+    given = {k: v for k, v in values.items() if k not in names and k != "config"}
+    return cfg, None if options is None else options(**given)
 
 
 def _boolean_options(extras: list[type]) -> set[str]:

@@ -12,9 +12,10 @@ episodes (each teaches A and B) for policy. At each budget, each method's contro
   held-out states near the goal (``HeldOut``, as the train program's ``eval/cosine_*``);
 - closed-loop servoing (``hebbvision.evaluation.closed_loop``): ``runs`` bodies from rest at ``rot_deg``
   and ``trans_m`` from the goal (the same poses for every method and budget), ``duration`` s in the
-  main world at ``eval_subrays`` sub-rays; ``success`` = both errors within ``success_rot_deg`` and
-  ``success_trans_m`` over the last ``settle_window_s`` (``success_rot``: the rotation alone); median
-  final errors (the largest over that window).
+  main world at ``eval_subrays`` sub-rays; ``success`` = both errors within the evaluation's absolute
+  thresholds ``eval.success_rot_deg`` and ``eval.success_trans_m`` over its last ``eval.settle_window``
+  (``success_rot``: the rotation alone; no fraction of the initial error: every run starts from the same
+  small offset); median final errors (the largest over that window).
 
 The known-geometry PD law and no control are scored once as references. Writes DIR/compare.json,
 DIR/learning_curve.png and TensorBoard scalars ``compare/<method>/<metric>`` (step = episodes) in DIR/tb.
@@ -75,12 +76,6 @@ class CompareOptions:
     """Initial translation error, m."""
     duration: float = 8.0
     """Closed-loop duration, s."""
-    success_rot_deg: float = 1.0
-    """Success: rotation within, deg."""
-    success_trans_m: float = 0.05
-    """Success: translation within, m."""
-    settle_window_s: float = 1.0
-    """Success: over the last s."""
     eval_subrays: int | None = None
     """Closed-loop K (None: optics.subrays)."""
     progress: bool = True
@@ -90,18 +85,20 @@ class CompareOptions:
 class _Scorer:
     """Held-out cosines and closed-loop success, on the same states and initial poses for every method."""
 
-    def __init__(self, cfg, learn_sim, opts):
+    def __init__(self, cfg: Config, learn_sim, opts: CompareOptions):
         self.cfg, self.opts = cfg, opts
+        # absolute thresholds only: every run starts from the same small offset
+        self.criteria = dataclasses.replace(Criteria.from_config(cfg.eval), fraction=0.0)
         self.heldout = HeldOut.sample(learn_sim, cfg.bootstrap.heldout_states, cfg.run.seed)
-        self.sim = Simulator(with_subrays(cfg, opts["eval_subrays"]))
+        self.sim = Simulator(with_subrays(cfg, opts.eval_subrays))
         self.goal = self.sim.goal()
         gen = torch.Generator().manual_seed(cfg.run.seed + 4242)
         self.r0, self.p0 = random_poses_around(
             self.goal.rotation,
             self.goal.position,
-            opts["runs"],
-            opts["rot_deg"] * DEG,
-            opts["trans_m"],
+            opts.runs,
+            opts.rot_deg * DEG,
+            opts.trans_m,
             generator=gen,
         )
 
@@ -113,13 +110,12 @@ class _Scorer:
                 self.cfg, self.sim.eye, self.heldout, controller
             )
         traj = closed_loop(
-            self.sim, controller, self.r0, self.p0, o["duration"], record=False, goal=self.goal
+            self.sim, controller, self.r0, self.p0, o.duration, record=False, goal=self.goal
         )
-        # absolute thresholds only: every run starts from the same small offset
-        ok = success(traj, Criteria(o["success_rot_deg"], o["success_trans_m"], 0.0, o["settle_window_s"]))
-        rot, trans = final_errors(traj, o["settle_window_s"])
+        ok = success(traj, self.criteria)
+        rot, trans = final_errors(traj, self.criteria.settle_window_s)
         out["success"] = float(ok.float().mean())
-        out["success_rot"] = float((rot <= o["success_rot_deg"]).float().mean())  # inf when diverged
+        out["success_rot"] = float((rot <= self.criteria.rot_deg).float().mean())  # inf when diverged
         out["median_rot_deg"] = float(rot.median())
         out["median_trans_m"] = float(trans.median())
         out["diverged"] = float(traj.diverged.float().mean())
@@ -173,27 +169,27 @@ def _policy_flights(cfg, sim, budgets, score, record, bar) -> None:
             )
 
 
-def compare(cfg: Config, opts: dict, out: str | os.PathLike | RunDir | None = None) -> dict:
+def compare(cfg: Config, opts: CompareOptions, out: str | os.PathLike | RunDir | None = None) -> dict:
     """Run the comparison of module docstring; returns (and writes) the results. ``out``: the run
-    directory (default: ``opts["out"]``, see ``hebbvision.runs.rundir.RunDir``)."""
-    unknown = set(opts["methods"]) - set(METHODS)
+    directory (default: ``opts.out``, see ``hebbvision.runs.rundir.RunDir``)."""
+    unknown = set(opts.methods) - set(METHODS)
     if unknown:
         raise ConfigError(f"--methods {sorted(unknown)} is not allowed: any of {list(METHODS)}")
-    budgets = sorted(set(opts["budgets"]))
+    budgets = sorted(set(opts.budgets))
     if not budgets or budgets[0] < 1:
-        raise ConfigError(f"--budgets {opts['budgets']} is not allowed: episode counts >= 1")
+        raise ConfigError(f"--budgets {opts.budgets} is not allowed: episode counts >= 1")
     top = budgets[-1]
     # each method flies exactly the largest budget: half torque, half force (policy: all of it)
     cfg = dataclasses.replace(
         cfg,
         bootstrap=dataclasses.replace(cfg.bootstrap, episodes=-(-top // 2), force_episodes=top // 2),
     )
-    target = opts.get("out") if out is None else out
-    with claimed(target, PROG, OUTPUTS, overwrite=opts.get("overwrite", False)) as run:
+    target = opts.out if out is None else out
+    with claimed(target, PROG, OUTPUTS, overwrite=opts.overwrite) as run:
         return _compare(cfg, opts, budgets, top, run)
 
 
-def _compare(cfg: Config, opts: dict, budgets: list[int], top: int, run: RunDir) -> dict:
+def _compare(cfg: Config, opts: CompareOptions, budgets: list[int], top: int, run: RunDir) -> dict:
     with Simulator(with_subrays(cfg, cfg.bootstrap.subrays)) as sim:
         score = _Scorer(cfg, sim, opts)
         try:
@@ -203,10 +199,11 @@ def _compare(cfg: Config, opts: dict, budgets: list[int], top: int, run: RunDir)
             score.close()
 
 
-def _curves(cfg: Config, opts: dict, budgets: list[int], top: int, out: Path, sim, score) -> dict:
+def _curves(cfg: Config, opts: CompareOptions, budgets: list[int], top: int, out: Path, sim, score) -> dict:
     writer = open_writer(out / "tb", cfg)
-    options = {k: v for k, v in opts.items() if k not in ("out", "overwrite")}
-    results = {"budgets": budgets, "options": options, "methods": {}}
+    options = {k: v for k, v in dataclasses.asdict(opts).items() if k not in ("out", "overwrite")}
+    criteria = dataclasses.asdict(score.criteria)
+    results = {"budgets": budgets, "options": options, "criteria": criteria, "methods": {}}
 
     def record(name, budget, episodes, seconds, scores, extra):
         row = {"budget": budget, "episodes": episodes, "seconds": round(seconds, 2), **scores, **extra}
@@ -221,10 +218,10 @@ def _curves(cfg: Config, opts: dict, budgets: list[int], top: int, out: Path, si
         "none": score(make_law("none", score.sim.eye), cosines=False),
     }
     batches = -(-top // cfg.sim.batch_size)
-    methods = opts["methods"]
+    methods = opts.methods
     shared = [m for m in ("hebbian", "backprop-model") if m in methods]
     total = batches * (bool(shared) + ("backprop-policy" in methods))
-    bar = tqdm(total=total, unit="batch", disable=not opts["progress"], desc="compare")
+    bar = tqdm(total=total, unit="batch", disable=not opts.progress, desc="compare")
     start = time.perf_counter()
     if shared:
         _shared_flights(cfg, sim, budgets, score, record, bar)
@@ -273,6 +270,6 @@ def plot_learning_curve(results: dict, path: Path):
 
 def main(argv: list[str] | None = None) -> int:
     """Learning curves at equal episodes: Hebbian bootstrapping against both backprop recipes."""
-    cfg, opts = parse_program(argv, PROG, __doc__, extra=CompareOptions)
+    cfg, opts = parse_program(argv, PROG, __doc__, CompareOptions)
     compare(cfg, opts)
     return 0

@@ -19,7 +19,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -87,17 +87,14 @@ class EvalOptions:
     --checkpoint) may be added, and only theirs are flown."""
     progress: bool = True
     """Show a progress bar."""
-
-
-def _add_checkpoint_option(parser) -> None:
-    parser.add_argument(
-        "--checkpoint",
-        action="append",
-        type=str,
+    checkpoint: list[str] | None = field(
         default=None,
-        help="A learned controller (checkpoint.safetensors); repeat for several. Without --config, the first "
-        "one's stored config is the base config (overrides still apply).",
+        metadata={
+            "append": "A learned controller (checkpoint.safetensors); repeat for several. Without --config, "
+            "the first one's stored config is the base config (overrides still apply)."
+        },
     )
+    """Repeatable (``append``): one learned controller per ``--checkpoint``."""
 
 
 def evaluate(
@@ -373,12 +370,12 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     with tempfile.TemporaryDirectory() as tmpdir:
         argv = _checkpoint_base(argv, tmpdir)
-        cfg, options = parse_program(argv, PROG, main.__doc__, extra=(EvalOptions, _add_checkpoint_option))
-    with RunDir.claim(options["out"], PROG, OUTPUTS, overwrite=options["overwrite"],
-                      continuing=options["resume"]) as run:  # fmt: skip
+        cfg, options = parse_program(argv, PROG, main.__doc__, EvalOptions)
+    with RunDir.claim(options.out, PROG, OUTPUTS, overwrite=options.overwrite,
+                      continuing=options.resume) as run:  # fmt: skip
         try:
-            summary = evaluate(cfg, run, options["checkpoint"] or (), progress=options["progress"],
-                               resume=options["resume"])  # fmt: skip
+            summary = evaluate(cfg, run, options.checkpoint or (), progress=options.progress,
+                               resume=options.resume)  # fmt: skip
         except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGUSR1: the finished work items are kept
             if run.started:
                 print(f"\n{PROG}: the finished work items are in {run / 'items'}; continue with the same "

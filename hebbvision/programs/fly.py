@@ -14,7 +14,7 @@ that holds another run is refused unless --overwrite (then its earlier videos ar
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
@@ -47,13 +47,13 @@ class FlyOptions:
     """Replace the earlier flight videos in --out."""
     progress: bool = True
     """Show a progress bar."""
-
-
-def _add_checkpoint_option(parser) -> None:
-    parser.add_argument(
-        "--checkpoint", action="append", type=str, default=None,
-        help="A learned controller (checkpoint.safetensors); repeat for several.",
-    )  # fmt: skip
+    checkpoint: list[str] | None = field(
+        default=None,
+        metadata={
+            "append": "A learned controller (checkpoint.safetensors); repeat for several."
+        },
+    )
+    """Repeatable (``append``): one learned controller per ``--checkpoint``."""
 
 
 def write_animations(directory: Path, cfg, world, eye, goal, flights: dict, writer=None) -> dict[str, Path]:
@@ -69,13 +69,13 @@ def write_animations(directory: Path, cfg, world, eye, goal, flights: dict, writ
 def main(argv: list[str] | None = None) -> int:
     """Fly the eval's convergent example with every controller and write its flight animations."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    cfg, options = parse_program(argv, PROG, main.__doc__, extra=(FlyOptions, _add_checkpoint_option))
+    cfg, options = parse_program(argv, PROG, main.__doc__, FlyOptions)
     ev = cfg.eval
     eye = eye_from_config(cfg.eye)
-    controllers = build_controllers(cfg, eye, options["checkpoint"] or [])
+    controllers = build_controllers(cfg, eye, options.checkpoint or [])
     world = world_from_config(cfg.world, ev.goal_position)
     flights = {}
-    claim = RunDir.claim(options["out"], PROG, _outputs(options["out"]), overwrite=options["overwrite"])
+    claim = RunDir.claim(options.out, PROG, _outputs(options.out), overwrite=options.overwrite)
     with claim as run, Simulator(with_subrays(cfg, ev.subrays), world=world, eye=eye) as sim:
         goal = sim.goal()
         check_goal(sim, goal)
@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         run.start(cfg)
         stride, count = frame_schedule(cfg.animation, sim.dt, ev.duration)
         steps = max(1, round(ev.duration / sim.dt))
-        with tqdm(total=steps * len(controllers), unit="step", disable=not options["progress"]) as bar:
+        with tqdm(total=steps * len(controllers), unit="step", disable=not options.progress) as bar:
             for e in controllers:
                 recorder = FlightRecorder(stride, count)
                 closed_loop(sim, e.module, r, p, ev.duration, record=False, goal=goal,

@@ -13,11 +13,12 @@ from ..scenes import available_worlds
 __all__ = ["check_names", "parse_program"]
 
 
-def parse_program(argv: list[str] | None, prog: str, description: str, extra=None) -> tuple[Config, dict]:
-    """``hebbvision.config.parse_args`` and ``check_names``."""
-    cfg, options = parse_args(argv, prog, description, extra=extra)
+def parse_program(argv: list[str] | None, prog: str, description: str, options: type | None = None):
+    """``hebbvision.config.parse_args`` (-> the Config and an instance of the ``options`` dataclass) and
+    ``check_names``."""
+    cfg, parsed = parse_args(argv, prog, description, options)
     check_names(cfg)
-    return cfg, options
+    return cfg, parsed
 
 
 def check_names(cfg: Config) -> None:

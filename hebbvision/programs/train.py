@@ -352,14 +352,14 @@ def _finish(learner, heldout, out: Path, writer, rank, world_size, seconds, prev
 
 def main(argv: list[str] | None = None) -> int:
     """Bootstrap the control tensors (Algorithm 1) in a simulated world (docs: guides, training)."""
-    cfg, options = parse_program(argv, PROG, main.__doc__, extra=TrainOptions)
+    cfg, options = parse_program(argv, PROG, main.__doc__, TrainOptions)
     summary = train(
         cfg,
-        options["out"],
-        options["resume"],
-        progress=options["progress"],
-        overwrite=options["overwrite"],
-        allow_changes=options["allow_changes"],
+        options.out,
+        options.resume,
+        progress=options.progress,
+        overwrite=options.overwrite,
+        allow_changes=options.allow_changes,
     )
     if summary:
         print(json.dumps(summary, indent=2))

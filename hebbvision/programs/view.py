@@ -39,14 +39,14 @@ class ViewOptions:
 
 def main(argv: list[str] | None = None) -> int:
     """Picture what the eye sees: luminance and nearness on cylindrical and Mollweide maps (PNG)."""
-    cfg, options = parse_program(argv, PROG, main.__doc__, extra=ViewOptions)
-    roll, pitch, yaw = (math.radians(a) for a in options["rpy_deg"])
+    cfg, options = parse_program(argv, PROG, main.__doc__, ViewOptions)
+    roll, pitch, yaw = (math.radians(a) for a in options.rpy_deg)
     axes = torch.eye(3, dtype=torch.float64)
     rotation = so3_exp(yaw * axes[2]) @ so3_exp(pitch * axes[1]) @ so3_exp(roll * axes[0])
-    claim = RunDir.claim(options["out"], PROG, OUTPUTS, overwrite=options["overwrite"])
+    claim = RunDir.claim(options.out, PROG, OUTPUTS, overwrite=options.overwrite)
     with claim as run, Simulator(cfg) as sim:
         out = run.path
-        goal = sim.goal(rotation.to(sim.dtype), options["position"])
+        goal = sim.goal(rotation.to(sim.dtype), options.position)
         run.start(cfg)
         near_max = float(goal.mu.max()) or 1.0
         title = f"{sim.world.name}: {sim.eye.name} ({sim.eye.n} ommatidia)"
