@@ -3,13 +3,15 @@
 ``EyeRenderer`` is composed of parts, as pytorch3d's renderer is: a ray caster (any registered backend)
 returns ``Hits``, the torch ``LuminanceShader`` turns hits into luminance, and the acceptance reduction
 averages each ommatidium's K sub-rays with their quadrature weights (a Gaussian acceptance of FWHM Δρ,
-see ``optics.acceptance_subrays``). Nearness is ``1 / distance`` along each ommatidium's axis, 0 for
+see ``hebbvision.eye.acceptance.acceptance_subrays``). Nearness is ``1 / distance`` along each ommatidium's axis, 0 for
 sky. It runs on any device (GPU with ``warp``) and is the reference the fused CPU renderer
 (``fused.FusedEyeRenderer``, the same rule in numba inside the Embree casters' processes) is tested
 against. ``make_renderer`` picks between them.
 """
 
 from __future__ import annotations
+
+import inspect
 
 import torch
 
@@ -52,24 +54,16 @@ class EyeRenderer(RendererBase):
         return View(y=y, mu=mu, distance=distance)
 
 
-def make_renderer(
-    world,
-    eye,
-    subrays: int = 1,
-    backend: str = "embree",
-    seed: int = 0,
-    device="cpu",
-    dtype=torch.float32,
-    mipmap: bool = True,
-    shader: str = "auto",
-    **options,
-) -> EyeRenderer | FusedEyeRenderer:
-    """The renderer of ``world`` through ``eye`` (arguments as ``RendererBase``; ``options`` go to the
-    ray caster). ``shader``: ``fused`` renders whole views inside the CPU Embree casters (rays, cast,
-    numba shading, K-reduction, nearness; all cores with ``embree-mp``): ``FusedEyeRenderer``;
-    ``torch`` builds rays, shades and reduces with torch (the device-agnostic path, GPU, and the
-    reference the fused one is tested against): ``EyeRenderer``; ``auto`` picks fused where it can
-    (``embree`` / ``embree-mp`` on the CPU)."""
+def make_renderer(world, eye, *args, shader: str = "auto", **kwargs) -> EyeRenderer | FusedEyeRenderer:
+    """The renderer of ``world`` through ``eye``; the other arguments are ``RendererBase``'s (subrays,
+    backend, seed, device, dtype, mipmap; the rest go to the ray caster). ``shader``: ``fused`` renders
+    whole views inside the CPU Embree casters (rays, cast, numba shading, K-reduction, nearness; all
+    cores with ``embree-mp``): ``FusedEyeRenderer``; ``torch`` builds rays, shades and reduces with torch
+    (the device-agnostic path, GPU, and the reference the fused one is tested against): ``EyeRenderer``;
+    ``auto`` picks fused where it can (``embree`` / ``embree-mp`` on the CPU)."""
+    given = inspect.signature(RendererBase.__init__).bind(None, world, eye, *args, **kwargs)
+    given.apply_defaults()
+    backend, device = given.arguments["backend"], given.arguments["device"]
     if shader not in ("auto", "torch", "fused"):
         raise ValueError(f"shader = {shader!r}: choose auto, torch or fused")
     fusable = backend in FUSED_BACKENDS and torch.device(device).type == "cpu"
@@ -79,4 +73,4 @@ def make_renderer(
             f"{backend!r} on {torch.device(device)} has none: use shader='torch'"
         )
     cls = FusedEyeRenderer if fusable and shader != "torch" else EyeRenderer
-    return cls(world, eye, subrays, backend, seed, device, dtype, mipmap=mipmap, **options)
+    return cls(world, eye, *args, **kwargs)
