@@ -1,10 +1,11 @@
 """The smoke run's key numbers (``configs/smoke.yaml`` as it is, seed 0): what they are, how they are read
 from a run, and the pinned values with the tolerance each one is allowed.
 
-Shared by the regression test (``tests/test_bootstrap.py``) and by ``reproduce/arithmetic_spread.py``,
-which runs the same smoke train and eval under several arithmetic back ends (torch's and MKL's SIMD
-level, OpenBLAS kernels, numba's and Embree's target ISA, thread counts) and reports the spread of every
-number here. A number is pinned only where that spread is small against what a change of behaviour moves:
+Shared by the regression test (``tests/learning/test_bootstrap.py``) and by
+``reproduce/arithmetic_spread.py``, which runs the same smoke train and eval under several arithmetic back
+ends (torch's and MKL's SIMD level, OpenBLAS kernels, numba's and Embree's target ISA, thread counts) and
+reports the spread of every number here. A number is pinned only where that spread is small against what
+a change of behaviour moves:
 
 - the accumulated Hebbian sums (``P``, ``y_offset``, ``acc.M_sum``, ``acc.N_sum``), Prop. 9's
   correlations and the force tensor's cosine to the known-geometry one: sums over thousands of samples,

@@ -1,13 +1,15 @@
 """The package's shape: no import cycle between hebbvision's modules (the layers themselves are checked by
-import-linter's contract in pyproject.toml, run as ``lint-imports`` by .ci/run), and small files."""
+import-linter's contract in pyproject.toml, run as ``lint-imports`` by .ci/run), and small files: no
+Python file of the checkout (package, tests, benchmarks, reproduce, docs) over MAX_LINES lines."""
 
 from pathlib import Path
 
 import grimp
 
-PACKAGE = Path(__file__).resolve().parents[1] / "hebbvision"
-MAX_LINES = 420
-"""STYLE.md: files up to about 400 lines."""
+ROOT = Path(__file__).resolve().parents[1]
+FOLDERS = ("hebbvision", "tests", "benchmarks", "reproduce", "docs")
+MAX_LINES = 400
+"""Files up to 400 lines: one that grows past it is split by what its parts do."""
 
 
 def _cycles(graph) -> list[list[str]]:
@@ -59,8 +61,9 @@ def test_a_cycle_is_found():
 
 def test_no_file_is_long():
     long = {
-        str(p.relative_to(PACKAGE)): n
-        for p in PACKAGE.rglob("*.py")
+        str(p.relative_to(ROOT)): n
+        for folder in FOLDERS
+        for p in (ROOT / folder).rglob("*.py")
         if (n := len(p.read_text().splitlines())) > MAX_LINES
     }
     assert long == {}

@@ -129,7 +129,7 @@ def _dexp_inv(theta: torch.Tensor, xi: torch.Tensor) -> torch.Tensor:
     """Theta' for a body-frame velocity xi when g = g0 Exp(Theta), to the order RKMK4 needs.
 
     The sign of the first bracket term was decided by measurement: the convergence-order test in
-    tests/test_dynamics.py drops from 4 to 2 with the opposite sign.
+    tests/body/test_dynamics.py drops from 4 to 2 with the opposite sign.
     """
     b1 = _bracket(theta, xi)
     return xi + 0.5 * b1 + _bracket(theta, b1) / 12.0

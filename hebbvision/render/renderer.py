@@ -3,10 +3,10 @@
 ``EyeRenderer`` is composed of parts, as pytorch3d's renderer is: a ray caster (any registered backend)
 returns ``Hits``, the torch ``LuminanceShader`` turns hits into luminance, and the acceptance reduction
 averages each ommatidium's K sub-rays with their quadrature weights (a Gaussian acceptance of FWHM Δρ,
-see ``hebbvision.eye.acceptance.acceptance_subrays``). Nearness is ``1 / distance`` along each ommatidium's axis, 0 for
-sky. It runs on any device (GPU with ``warp``) and is the reference the fused CPU renderer
-(``fused.FusedEyeRenderer``, the same rule in numba inside the Embree casters' processes) is tested
-against. ``make_renderer`` picks between them.
+see ``hebbvision.eye.acceptance.acceptance_subrays``). Nearness is ``1 / distance`` along each
+ommatidium's axis, 0 for sky. It runs on any device (GPU with ``warp``) and is the reference the fused
+CPU renderer (``fused.FusedEyeRenderer``, the same rule in numba inside the Embree casters' processes) is
+tested against. ``make_renderer`` picks between them.
 """
 
 from __future__ import annotations

@@ -1,12 +1,12 @@
-"""The render package's layering: the ray casters and the worker pool know nothing of views or shading;
-no render module grows past ~400 lines."""
+"""The render package's layering: the ray casters and the worker pool know nothing of views or shading
+(file sizes: tests/test_layers.py)."""
 
 import ast
 from pathlib import Path
 
 import pytest
 
-RENDER = Path(__file__).resolve().parents[1] / "hebbvision" / "render"
+RENDER = Path(__file__).resolve().parents[2] / "hebbvision" / "render"
 LOWER = ["raycast", "pool", "embree_backend", "embree_native", "warp_backend"]  # casters and the pool
 UPPER = {"views", "shade_kernel", "shader", "fused", "renderer", "base"}  # shading, views, renderers
 
@@ -30,7 +30,3 @@ def test_casters_and_pool_import_no_view_or_shading_code(module):
 def test_pool_knows_no_caster():
     assert imported_render_modules(RENDER / "pool.py") == set()
 
-
-def test_no_render_module_is_over_400_lines():
-    long = {p.name: n for p in RENDER.glob("*.py") if (n := len(p.read_text().splitlines())) > 400}
-    assert not long, long

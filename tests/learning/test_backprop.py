@@ -20,7 +20,7 @@ from hebbvision.programs.train import resume_from, save_learner_checkpoint
 from hebbvision.runs.checkpoint import CheckpointError, load_checkpoint, load_controller
 from hebbvision.sim.simulator import Simulator
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 # a small eye (icosphere, 42 or 162 ommatidia) keeps the n x 3 x n tensors tiny; the forest as in smoke.yaml
 SMALL = ["--eye.name", "icosphere", "--bootstrap.force_worlds", "main", "--backprop.settle_steps", "2"]
 

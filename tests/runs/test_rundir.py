@@ -19,7 +19,7 @@ from hebbvision.runs.checkpoint import load_checkpoint, save_checkpoint
 from hebbvision.runs.rundir import LOCK_FILE, RunDir, RunDirError
 from hebbvision.util.provenance import code_version
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMOKE = str(ROOT / "configs" / "smoke.yaml")
 TINY_VIEW = ["--config", SMOKE, "--eye.name", "icosphere", "--eye.subdivisions", "1"]
 TINY = [*TINY_VIEW, "--bootstrap.episodes", "16", "--bootstrap.force_episodes", "16", "--sim.batch_size", "8",

@@ -17,7 +17,7 @@ from hebbvision.eye.registry import get_eye, write_compoundray
 from hebbvision.programs.cli import eval_main
 from hebbvision.runs.checkpoint import CheckpointError, load_controller
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "configs" / "smoke.yaml"
 DEAD = "[{kind: dead, level: 0.1, seed: 1}]"
 

@@ -27,7 +27,7 @@ from hebbvision.programs.evaluate import evaluate
 from hebbvision.runs.plotting import azimuth_elevation
 from hebbvision.scenes import world_from_config
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "configs" / "smoke.yaml"
 
 

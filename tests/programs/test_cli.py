@@ -7,7 +7,7 @@ from pathlib import Path
 import yaml
 from conftest import config_path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def run(args, **kw):
@@ -27,7 +27,8 @@ def test_train_saves_resolved_config(tmp_path):
 
 
 def test_eval_saves_resolved_config(tmp_path):
-    """The cheapest real eval (no control: nothing rendered after the goal); tests/test_eval.py does more."""
+    """The cheapest real eval (no control: nothing rendered after the goal); tests/evaluation/ does
+    more."""
     args = ["eval.py", "--config", config_path("smoke"), "--eval.controllers", "[none]", "--eval.trials", "2"]
     proc = run([*args, "--out", str(tmp_path / "ev")])
     assert proc.returncode == 0, proc.stderr

@@ -1,7 +1,7 @@
 """Every wrong input a message: exit status 2 and one line ``PROG: error: ...`` naming the key or file and
 the fix, no traceback (unless --debug), and an earlier run in --out byte-identical. The programs' entry
 points (``train_main`` ...: what the console scripts and ./train call) run in this process: what is
-checked is their output and files; test_rundir.py runs the programs through subprocess where the
+checked is their output and files; tests/runs/test_rundir.py runs the programs through subprocess where the
 process itself matters (exit statuses, two runs at once, signals, SIGKILL)."""
 
 import math
@@ -17,7 +17,7 @@ from hebbvision.programs.cli import eval_main, train_main, view_main
 from hebbvision.runs.checkpoint import FORMAT, save_checkpoint
 from hebbvision.runs.rundir import LOCK_FILE
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMOKE = str(ROOT / "configs" / "smoke.yaml")
 SMALL = ["--config", SMOKE, "--eye.name", "icosphere", "--eye.subdivisions", "1"]
 MAINS = {"train": train_main, "eval": eval_main, "view": view_main}
@@ -118,7 +118,7 @@ def test_python_tags_in_a_config_never_run(capsys, tmp_path, yaml_file):
 
 
 def test_debug_or_the_environment_variable_shows_the_traceback(capsys, tmp_path, monkeypatch):
-    """(The real exit statuses, 2 and 130, are those of the subprocess runs in test_rundir.py.)"""
+    """(The real exit statuses, 2 and 130, are those of the subprocess runs in tests/runs/test_rundir.py.)"""
     args = [*SMALL, "--control.k_p", ".inf", "--out", str(tmp_path / "o")]
     with pytest.raises(ConfigError, match=r"control\.k_p = inf"):
         train_main([*args, "--debug"])

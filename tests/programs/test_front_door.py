@@ -14,7 +14,7 @@ from hebbvision import load_config
 from hebbvision.config import ConfigError
 from hebbvision.config.yamlfile import resolve_config, shipped_configs
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_shipped_configs_are_the_checkouts_configs_folder():

@@ -25,7 +25,7 @@ from hebbvision.runs.checkpoint import load_controller
 from hebbvision.scenes import world_from_config
 from hebbvision.sim.simulator import Simulator
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "configs" / "smoke.yaml"
 SMALL_EYE = ["--eye.name", "icosphere", "--eye.subdivisions", "1"]
 

@@ -2,7 +2,7 @@
 exit 143) and it resumes to the very tensors of an uninterrupted run; a full disk at the first or a later
 checkpoint is one line and exit 1 with nothing lost; files in foreign text encodings load; and the
 smaller messages (a directory passed as a checkpoint, ``--key inf``, an unknown key in a config file, a
-refused run and the lock file). Killed checkpoint writes: test_rundir.py and reproduce/."""
+refused run and the lock file). Killed checkpoint writes: tests/runs/test_rundir.py and reproduce/."""
 
 import errno
 import json
@@ -28,7 +28,7 @@ from hebbvision.runs.rundir import LOCK_FILE
 from hebbvision.scenes import WorldLoadError, load_world
 from hebbvision.util.interrupts import Stopped, deferred_interrupts
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SMOKE = str(ROOT / "configs" / "smoke.yaml")
 TINY = ["--config", SMOKE, "--eye.name", "icosphere", "--eye.subdivisions", "1", "--bootstrap.episodes", "16",
         "--bootstrap.force_episodes", "16", "--sim.batch_size", "8", "--progress", "false"]  # fmt: skip
