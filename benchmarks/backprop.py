@@ -19,7 +19,7 @@ from hebbvision import load_config
 from hebbvision.config import with_subrays
 from hebbvision.learning import make_learner
 from hebbvision.learning.backprop import PolicySamples
-from hebbvision.runs.rundir import peak_rss_mb
+from hebbvision.runs.processes import peak_rss_mb
 from hebbvision.sim.simulator import Simulator
 
 

@@ -75,8 +75,10 @@ def main() -> None:
     args.add_argument("--config", default="configs/forest.yaml")
     opts = args.parse_args()
     full = load_config(opts.config)
-    cfg = load_config(opts.config, ["--bootstrap.episodes", str(opts.episodes),
-                                    "--bootstrap.force_episodes", str(opts.episodes)])
+    cfg = load_config(
+        opts.config,
+        ["--bootstrap.episodes", str(opts.episodes), "--bootstrap.force_episodes", str(opts.episodes)],
+    )
     cfg = with_subrays(cfg, cfg.bootstrap.subrays)  # learning renders at bootstrap.subrays, as in training
     sim = Simulator(cfg)
     boot = Bootstrapper(cfg, sim)
@@ -105,8 +107,12 @@ def main() -> None:
     per_episode = seconds.sum() / episodes.sum()
     total_full = full.bootstrap.episodes + full.bootstrap.force_episodes
     result = {
-        "benchmark": "bootstrap", "config": opts.config, "episodes_run": int(episodes.sum()),
-        "steps_per_episode": steps, "subrays": k, "batch": cfg.sim.batch_size,
+        "benchmark": "bootstrap",
+        "config": opts.config,
+        "episodes_run": int(episodes.sum()),
+        "steps_per_episode": steps,
+        "subrays": k,
+        "batch": cfg.sim.batch_size,
         "seconds": round(float(seconds.sum()), 2),
         "episodes_per_second": round(float(episodes.sum() / seconds.sum()), 2),
         "raw_embree_rays_per_s_one_core": round(float(np.median(raw))),
@@ -119,7 +125,8 @@ def main() -> None:
         "ratio_to_bound_after_first": round(float(seconds[1:].sum() / bound[1:].sum()), 3),
         "ratio_to_bound_per_batch": [round(float(x), 3) for x in seconds / bound],
         "ratio_to_bound_main_world_reference": round(float(seconds.sum() / main_bound.sum()), 3),
-        "full_run_episodes": total_full, "full_run_minutes_estimate": round(total_full * per_episode / 60, 2),
+        "full_run_episodes": total_full,
+        "full_run_minutes_estimate": round(total_full * per_episode / 60, 2),
         "targets": {"full_run_minutes": 10, "ratio_to_bound": 1.2},
         "loadavg_1min": round(os.getloadavg()[0], 2),
     }

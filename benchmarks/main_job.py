@@ -50,21 +50,33 @@ def main() -> None:
         config, quiet = ["--config", "configs/forest.yaml"], ["--progress", "false"]
         train = timed([programs["train"], *config, "--out", str(out), *quiet])
         checkpoint = str(out / "checkpoint.safetensors")
-        evaluate = timed([programs["eval"], "--checkpoint", checkpoint, *config, "--out", str(out / "eval"),
-                          *quiet])
+        evaluate = timed(
+            [programs["eval"], "--checkpoint", checkpoint, *config, "--out", str(out / "eval"), *quiet]
+        )
         after = raw_one_core()
         summary = json.loads((out / "summary.json").read_text())
     total, raw = train + evaluate, (before + after) / 2
-    print(json.dumps({
-        "benchmark": "main_job", "cpus": len(os.sched_getaffinity(0)),
-        "loadavg_1min_before": round(loadavg, 2),
-        "train_s": round(train, 1), "eval_s": round(evaluate, 1), "total_s": round(total, 1),
-        "minutes": round(total / 60, 2), "raw_embreex_rays_per_s_before": round(before),
-        "raw_embreex_rays_per_s_after": round(after), "reference_rays_per_s": args.reference,
-        "normalized_minutes": round(total / 60 * raw / args.reference, 2), "target_minutes": 15,
-        "episodes_per_second": summary["episodes_per_second"], "cosine_tau": summary["cosine_tau"],
-        "loadavg_1min": round(os.getloadavg()[0], 2),
-    }))  # fmt: skip
+    print(
+        json.dumps(
+            {
+                "benchmark": "main_job",
+                "cpus": len(os.sched_getaffinity(0)),
+                "loadavg_1min_before": round(loadavg, 2),
+                "train_s": round(train, 1),
+                "eval_s": round(evaluate, 1),
+                "total_s": round(total, 1),
+                "minutes": round(total / 60, 2),
+                "raw_embreex_rays_per_s_before": round(before),
+                "raw_embreex_rays_per_s_after": round(after),
+                "reference_rays_per_s": args.reference,
+                "normalized_minutes": round(total / 60 * raw / args.reference, 2),
+                "target_minutes": 15,
+                "episodes_per_second": summary["episodes_per_second"],
+                "cosine_tau": summary["cosine_tau"],
+                "loadavg_1min": round(os.getloadavg()[0], 2),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

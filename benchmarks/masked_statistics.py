@@ -24,7 +24,7 @@ from hebbvision.learning import (
     Snapshot,
     known_geometry_cosines,
     locality_mask,
-    velocity_cosines,  # fmt: skip
+    velocity_cosines,
 )
 from hebbvision.learning.forming import form_masked_tensors, masked_prop9_correlations, prop9_correlations
 from hebbvision.learning.masked import MaskedHebbianAccumulator
@@ -36,8 +36,14 @@ def scores(boot: Bootstrapper, tensors: dict, heldout: dict) -> dict:
     ctrl = boot.controller(Snapshot(tensors))
     cos_tau, cos_f = known_geometry_cosines(boot.cfg, boot.sim.eye, heldout["both"], ctrl)
     w, v = velocity_cosines(ctrl, heldout["rotation"], heldout["translation"])
-    return {"cosine_tau": round(cos_tau, 4), "cosine_f": round(cos_f, 4), "omega_cosine": round(w, 4),
-            "v_cosine": round(v, 4), "c_a": tensors["c_a"], "c_b": tensors["c_b"]}  # fmt: skip
+    return {
+        "cosine_tau": round(cos_tau, 4),
+        "cosine_f": round(cos_f, 4),
+        "omega_cosine": round(w, 4),
+        "v_cosine": round(v, 4),
+        "c_a": tensors["c_a"],
+        "c_b": tensors["c_b"],
+    }
 
 
 def main() -> None:
@@ -67,17 +73,27 @@ def main() -> None:
         dense_mask = locality_mask(snap.extra["acc"].P(), b.locality)
         early = torch.zeros_like(dense_mask)
         early[masked.rows, masked.cols] = True
-        masked_t = form_masked_tensors(masked, snap.extra["reservoirs"], sim.eye.directions,
-                                       remark3=b.remark3, centered=b.centered,
-                                       motion_saturation=b.motion_saturation)  # fmt: skip
+        masked_t = form_masked_tensors(
+            masked,
+            snap.extra["reservoirs"],
+            sim.eye.directions,
+            remark3=b.remark3,
+            centered=b.centered,
+            motion_saturation=b.motion_saturation,
+        )
         p9_dense = prop9_correlations(snap.extra["acc"], sim.eye) if sim.eye.n <= 4000 else (None, None)
         result = {
-            "benchmark": "masked_statistics", "n": sim.eye.n, "episodes": boot.episodes_done,
-            "dense_mask_entries": int(dense_mask.sum()), "early_mask_entries": int(early.sum()),
+            "benchmark": "masked_statistics",
+            "n": sim.eye.n,
+            "episodes": boot.episodes_done,
+            "dense_mask_entries": int(dense_mask.sum()),
+            "early_mask_entries": int(early.sum()),
             "dense_mask_recovered": round(float((dense_mask & early).sum() / dense_mask.sum()), 4),
             "dense": {**scores(boot, snap.tensors, heldout), "prop9": p9_dense},
-            "masked": {**scores(boot, masked_t, heldout),
-                       "prop9": masked_prop9_correlations(masked, sim.eye)},
+            "masked": {
+                **scores(boot, masked_t, heldout),
+                "prop9": masked_prop9_correlations(masked, sim.eye),
+            },
             "seconds": round(time.perf_counter() - start, 1),
         }
     print(json.dumps(result))

@@ -143,22 +143,33 @@ def bench_case(cfg: RaycastBench, casters: dict, mesh, o: np.ndarray, d: np.ndar
 
 def _format(rates: dict[str, float]) -> dict[str, float]:
     """Rates as integer `<name>_rays_per_s`, ratios (`*_over_*`) to three decimals."""
-    return {k: round(v, 3) if "_over_" in k else round(v) for k, v in
-            ((k if "_over_" in k else f"{k}_rays_per_s", v) for k, v in rates.items())}
+    return {
+        k: round(v, 3) if "_over_" in k else round(v)
+        for k, v in ((k if "_over_" in k else f"{k}_rays_per_s", v) for k, v in rates.items())
+    }
 
 
 def main(cfg: RaycastBench) -> None:
     """Build the scene and rays, time every case, print one JSON line."""
     name, vertices, faces = load_scene(cfg.seed)
     dirs = fibonacci_sphere(cfg.directions)
-    casters = {"embree": make_raycaster("embree", vertices, faces),
-               "embree-mp": make_raycaster("embree-mp", vertices, faces)}
-    result = {"benchmark": "raycast", "scene": name, "faces": len(faces), "cpus": os.cpu_count(),
-              "mp_workers": casters["embree-mp"].num_workers, "config": asdict(cfg)}
+    casters = {
+        "embree": make_raycaster("embree", vertices, faces),
+        "embree-mp": make_raycaster("embree-mp", vertices, faces),
+    }
+    result = {
+        "benchmark": "raycast",
+        "scene": name,
+        "faces": len(faces),
+        "cpus": os.cpu_count(),
+        "mp_workers": casters["embree-mp"].num_workers,
+        "config": asdict(cfg),
+    }
     try:
         for label, k in (("rays", 1), ("subrays", cfg.sub_rays)):
-            o, d = make_rays(vertices, cfg.origins, sub_rays(dirs, k, cfg.ring_deg) if k > 1 else dirs,
-                             cfg.seed)
+            o, d = make_rays(
+                vertices, cfg.origins, sub_rays(dirs, k, cfg.ring_deg) if k > 1 else dirs, cfg.seed
+            )
             rates = bench_case(cfg, casters, (vertices, faces), o, d)
             result[label] = {"n_rays": len(o), **_format(rates)}
         if cfg.warp and "warp" in available_raycasters():

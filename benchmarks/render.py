@@ -85,8 +85,10 @@ def raw_rays(subray_directions, rot, pos) -> tuple[np.ndarray, np.ndarray]:
     dirs = torch.einsum("bij,nkj->bnki", rot, subray_directions).reshape(-1, 3)
     n, k = subray_directions.shape[:2]
     origins = pos[:, None, None, :].expand(-1, n, k, 3).reshape(-1, 3)
-    return (np.ascontiguousarray(origins.numpy(), dtype=np.float32),
-            np.ascontiguousarray(dirs.numpy(), dtype=np.float32))  # fmt: skip
+    return (
+        np.ascontiguousarray(origins.numpy(), dtype=np.float32),
+        np.ascontiguousarray(dirs.numpy(), dtype=np.float32),
+    )
 
 
 def forest_poses():
@@ -109,9 +111,16 @@ def raw_rate(world, eye, rot, pos, rounds: int = 6) -> float:
 
 def main() -> None:
     world, eye, rot, pos = forest_poses()
-    result = {"benchmark": "render", "world": "forest", "faces": world.n_faces, "ommatidia": eye.n,
-              "batch": 256, "cpus": len(os.sched_getaffinity(0)), "torch_threads": torch.get_num_threads(),
-              "loadavg_1min_before": round(os.getloadavg()[0], 2)}
+    result = {
+        "benchmark": "render",
+        "world": "forest",
+        "faces": world.n_faces,
+        "ommatidia": eye.n,
+        "batch": 256,
+        "cpus": len(os.sched_getaffinity(0)),
+        "torch_threads": torch.get_num_threads(),
+        "loadavg_1min_before": round(os.getloadavg()[0], 2),
+    }
     for k in (1, 7):
         result.update(case(world, eye, rot, pos, k))
     result["targets"] = {"renderer_embree_over_raw": 0.85, "renderer_embree_mp_over_limit": 0.9}

@@ -33,9 +33,14 @@ from pathlib import Path
 import numpy as np
 
 NS = (1398, 3000, 6400, 8600, 15000, 30000)
-FITTED = ("peak_rss_main_gb_full_run", "non_render_seconds_per_episode",
-          "non_render_seconds_per_episode_after_mask", "hebbian_update_seconds_per_episode",
-          "seconds_per_episode", "checkpoint_mb_full_run")
+FITTED = (
+    "peak_rss_main_gb_full_run",
+    "non_render_seconds_per_episode",
+    "non_render_seconds_per_episode_after_mask",
+    "hebbian_update_seconds_per_episode",
+    "seconds_per_episode",
+    "checkpoint_mb_full_run",
+)
 
 
 def one(n: int, eye: str, episodes: int, statistics: str, config: str, extra: list[str]) -> dict:
@@ -49,8 +54,19 @@ def one(n: int, eye: str, episodes: int, statistics: str, config: str, extra: li
     from hebbvision.programs.train import save_learner_checkpoint
     from hebbvision.sim.simulator import Simulator
 
-    args = ["--eye.name", eye, "--eye.n", str(n), "--bootstrap.episodes", str(episodes),
-            "--bootstrap.force_episodes", str(episodes), "--bootstrap.statistics", statistics, *extra]
+    args = [
+        "--eye.name",
+        eye,
+        "--eye.n",
+        str(n),
+        "--bootstrap.episodes",
+        str(episodes),
+        "--bootstrap.force_episodes",
+        str(episodes),
+        "--bootstrap.statistics",
+        statistics,
+        *extra,
+    ]
     cfg = load_config(config, args)
     cfg = with_subrays(cfg, cfg.bootstrap.subrays)
     start = time.perf_counter()
@@ -115,28 +131,36 @@ def one(n: int, eye: str, episodes: int, statistics: str, config: str, extra: li
     peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     per_episode = seconds / done
     return {
-        "benchmark": "scaling", "n": n, "eye": sim.eye.name, "statistics": boot.statistics,
+        "benchmark": "scaling",
+        "n": n,
+        "eye": sim.eye.name,
+        "statistics": boot.statistics,
         "episodes_run": done,
-        "batch": cfg.sim.batch_size, "subrays": k, "setup_seconds": round(setup, 2),
+        "batch": cfg.sim.batch_size,
+        "subrays": k,
+        "setup_seconds": round(setup, 2),
         "seconds_per_episode": round(per_episode, 5),
         "render_bound_seconds_per_episode": round(bound / done, 5),
         "ratio_to_render_bound": round(seconds / bound, 3),
         "raw_embree_rays_per_s_one_core": round(done * steps * n * k / bound),
         "non_render_seconds_per_episode": round(max(seconds - bound, 0.0) / done, 5),
         "mask_seconds": round(mask_seconds[0], 2),
-        "non_render_seconds_per_episode_after_mask": round(max(seconds - bound - mask_seconds[0], 0) / done,
-                                                           5),
+        "non_render_seconds_per_episode_after_mask": round(
+            max(seconds - bound - mask_seconds[0], 0) / done, 5
+        ),
         "hebbian_update_seconds_per_episode": round((hebbian[0] - mask_seconds[0]) / done, 5),
         "snapshot_seconds": round(snapshot_seconds, 2),
         "peak_rss_main_gb": round(peak_gb, 3),
         "peak_rss_worker_gb": round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20, 3),
-        "checkpoint_mb": round(size / 1e6, 2), "checkpoint_parts_mb": part_mb,
+        "checkpoint_mb": round(size / 1e6, 2),
+        "checkpoint_parts_mb": part_mb,
         "calibration_capacity": boot.reservoirs["torque"].capacity,
         "checkpoint_mb_full_run": round((size + unfilled) / 1e6, 2),
         "peak_rss_main_gb_full_run": round(peak_gb + unfilled / 2**30, 3),
         "mask_pairs_per_ommatidium": round(len(boot.acc.rows) / n, 2) if boot.masked else None,
         "full_run_minutes_estimate": round(40000 * per_episode / 60, 1),
-        "torch_threads": torch.get_num_threads(), "loadavg_1min": round(os.getloadavg()[0], 2),
+        "torch_threads": torch.get_num_threads(),
+        "loadavg_1min": round(os.getloadavg()[0], 2),
     }
 
 
@@ -156,8 +180,12 @@ def main() -> None:
     parser.add_argument("--ns", type=int, nargs="+", default=list(NS))
     parser.add_argument("--episodes", type=int, default=256, help="torque and as many force episodes")
     parser.add_argument("--statistics", default="masked", choices=("auto", "dense", "masked"))
-    parser.add_argument("--eye", default="fibonacci", choices=("fibonacci", "irregular"),
-                        help="synthetic eye: even, or denser in front and jittered; FWHM from the spacing")
+    parser.add_argument(
+        "--eye",
+        default="fibonacci",
+        choices=("fibonacci", "irregular"),
+        help="synthetic eye: even, or denser in front and jittered; FWHM from the spacing",
+    )
     parser.add_argument("--config", default="configs/forest.yaml")
     parser.add_argument("--one", type=int, help=argparse.SUPPRESS)
     opts, extra = parser.parse_known_args()  # the rest: config overrides, e.g. --sim.batch_size 128
@@ -167,8 +195,16 @@ def main() -> None:
     rows = []
     for n in opts.ns:
         own = ["--one", str(n), "--eye", opts.eye, "--episodes", str(opts.episodes)]
-        cmd = [sys.executable, __file__, *own, "--statistics", opts.statistics, "--config", opts.config,
-               *extra]
+        cmd = [
+            sys.executable,
+            __file__,
+            *own,
+            "--statistics",
+            opts.statistics,
+            "--config",
+            opts.config,
+            *extra,
+        ]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
             failed = {"benchmark": "scaling", "n": n, "error": proc.stderr.strip()[-600:]}
@@ -180,8 +216,20 @@ def main() -> None:
     for r in rows:
         by_mode.setdefault(r["statistics"], []).append(r)
     fits = {mode: {"ns": [r["n"] for r in rs], "exponents": fit(rs)} for mode, rs in by_mode.items()}
-    print(json.dumps({"benchmark": "scaling_fit", **fits, "targets": {"exponent": 1.2, "peak_gb": 4,
-                      "checkpoint_mb": 300, "ratio_to_render_bound": 1.5}}))  # fmt: skip
+    print(
+        json.dumps(
+            {
+                "benchmark": "scaling_fit",
+                **fits,
+                "targets": {
+                    "exponent": 1.2,
+                    "peak_gb": 4,
+                    "checkpoint_mb": 300,
+                    "ratio_to_render_bound": 1.5,
+                },
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -60,8 +60,12 @@ def ns_per_ray(eye_rays, work) -> float:
 
 def main() -> None:
     torch.set_num_threads(1)
-    result = {"benchmark": "shade_kernel", "subrays": K, "batch": BODIES, "timer": "process_time, best of "
-              f"{REPEATS}x{PASSES}"}
+    result = {
+        "benchmark": "shade_kernel",
+        "subrays": K,
+        "batch": BODIES,
+        "timer": f"process_time, best of {REPEATS}x{PASSES}",
+    }
     for name in ("forest", "house"):
         cfg = load_config("configs/forest.yaml", ["--world.name", name, "--render.backend", "embree"])
         with Simulator(cfg) as sim:
@@ -71,9 +75,13 @@ def main() -> None:
             work = chunks(world, eye, rend, rot, pos)
             er = rend.eye_rays
         hit = np.mean(np.concatenate([h["primID"] for _, h, _ in work]) >= 0)
-        cases = {"untextured": dataclasses.replace(er, footprint=None,
-                                                   tables=dataclasses.replace(er.tables, textured=False)),
-                 "level0": dataclasses.replace(er, footprint=None), "mip": er}
+        cases = {
+            "untextured": dataclasses.replace(
+                er, footprint=None, tables=dataclasses.replace(er.tables, textured=False)
+            ),
+            "level0": dataclasses.replace(er, footprint=None),
+            "mip": er,
+        }
         result[f"{name}_hit_fraction"] = round(float(hit), 3)
         for case, eye_rays in cases.items():
             ns = ns_per_ray(eye_rays, work)

@@ -49,11 +49,27 @@ def raw_one_core(world_config: Path) -> float:
 def evaluation(args, out: Path, settled: bool) -> tuple[float, dict]:
     """Run the fraction of the verdict into ``out``; -> wall seconds, summary.json."""
     controllers = "[checkpoint, pd, photometric, none]" if args.checkpoint else "[pd, photometric, none]"
-    command = [EVAL, "--config", str(ROOT / "configs" / f"{args.world}.yaml"),
-               "--config", str(ROOT / "configs" / "eval-paper.yaml"), "--eval.trials", str(args.trials),
-               "--eval.controllers", controllers, "--eval.stop_settled", str(settled).lower(),
-               "--sim.batch_size", str(12 * args.trials + 1), "--animation.enabled", "false",
-               "--progress", "false", "--out", str(out)]  # fmt: skip
+    command = [
+        EVAL,
+        "--config",
+        str(ROOT / "configs" / f"{args.world}.yaml"),
+        "--config",
+        str(ROOT / "configs" / "eval-paper.yaml"),
+        "--eval.trials",
+        str(args.trials),
+        "--eval.controllers",
+        controllers,
+        "--eval.stop_settled",
+        str(settled).lower(),
+        "--sim.batch_size",
+        str(12 * args.trials + 1),
+        "--animation.enabled",
+        "false",
+        "--progress",
+        "false",
+        "--out",
+        str(out),
+    ]
     if args.checkpoint:
         command += ["--checkpoint", args.checkpoint]
     start = time.perf_counter()
@@ -64,8 +80,10 @@ def evaluation(args, out: Path, settled: bool) -> tuple[float, dict]:
 def views_cast(summary: dict) -> float:
     """Body views the evaluation rendered (resets included), over its controllers: views per agent-step
     x agent-steps (rate x seconds)."""
-    return sum(c.get("views_cast_per_agent_step", 0.0) * c["agent_steps_per_second"] * c["seconds"]
-               for c in summary["controllers"].values())  # fmt: skip
+    return sum(
+        c.get("views_cast_per_agent_step", 0.0) * c["agent_steps_per_second"] * c["seconds"]
+        for c in summary["controllers"].values()
+    )
 
 
 def main() -> None:
@@ -77,8 +95,13 @@ def main() -> None:
     args = parser.parse_args()
     world_config = ROOT / "configs" / f"{args.world}.yaml"
     cores = len(os.sched_getaffinity(0))
-    result = {"benchmark": "verdict", "world": args.world, "trials": args.trials, "cores": cores,
-              "loadavg_1min_before": round(os.getloadavg()[0], 2)}  # fmt: skip
+    result = {
+        "benchmark": "verdict",
+        "world": args.world,
+        "trials": args.trials,
+        "cores": cores,
+        "loadavg_1min_before": round(os.getloadavg()[0], 2),
+    }
     before = raw_one_core(world_config)
     with tempfile.TemporaryDirectory() as tmp:
         seconds, summary = evaluation(args, Path(tmp) / "settled", True)
@@ -88,21 +111,30 @@ def main() -> None:
     raw = (before + after) / 2
     rays = summary["eye"]["n"] * summary["subrays"]
     bound = views_cast(summary) * rays / (raw * cores)
-    result.update({
-        "seconds": round(seconds, 1), "projected_verdict_s": round(seconds * 50 / args.trials, 1),
-        "render_bound_s": round(bound, 1), "ratio_to_bound": round(bound / seconds, 3),
-        "raw_rays_per_s_before": round(before), "raw_rays_per_s_after": round(after),
-        "settled_early": {k: c.get("settled_early") for k, c in summary["controllers"].items()},
-        "success": {k: c["overall_success_rate"] for k, c in summary["controllers"].items()},
-    })  # fmt: skip
+    result.update(
+        {
+            "seconds": round(seconds, 1),
+            "projected_verdict_s": round(seconds * 50 / args.trials, 1),
+            "render_bound_s": round(bound, 1),
+            "ratio_to_bound": round(bound / seconds, 3),
+            "raw_rays_per_s_before": round(before),
+            "raw_rays_per_s_after": round(after),
+            "settled_early": {k: c.get("settled_early") for k, c in summary["controllers"].items()},
+            "success": {k: c["overall_success_rate"] for k, c in summary["controllers"].items()},
+        }
+    )
     if args.full_length:
         differ = {}
         for label, c in summary["controllers"].items():
             a, b = c["runs"]["success"], full["controllers"][label]["runs"]["success"]
             differ[label] = [i for i, (x, y) in enumerate(zip(a, b, strict=True)) if x != y]
-        result.update({"full_length_s": round(full_seconds, 1),
-                       "time_vs_full_length": round(seconds / full_seconds, 3),
-                       "runs_differing": differ})  # fmt: skip
+        result.update(
+            {
+                "full_length_s": round(full_seconds, 1),
+                "time_vs_full_length": round(seconds / full_seconds, 3),
+                "runs_differing": differ,
+            }
+        )
     result["target"] = "time_vs_full_length <= 0.2 with no run differing; ratio_to_bound >= 0.7"
     result["loadavg_1min"] = round(os.getloadavg()[0], 2)
     print(json.dumps(result))

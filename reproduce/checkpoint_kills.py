@@ -47,8 +47,12 @@ print(f"done {time.perf_counter() - start:.6f}", flush=True)
 
 def start_writer(path: Path, version: int, mb: int) -> subprocess.Popen:
     """A writer process that has just begun ``save_checkpoint`` (its "writing" line read)."""
-    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path), str(version), str(mb)], cwd=ROOT,
-                            stdout=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER, str(path), str(version), str(mb)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stdout.readline().strip() == "writing"
     return proc
 
@@ -111,8 +115,10 @@ def main() -> int:
             row = f"{kill:5d}  {delay * 1e3:7.1f}  {loaded:10s}  {shown:20s}  {reported:22s}"
             print(f"{row}  {len(after)} file(s)")
         kept = load_checkpoint(path)[1]["version"]
-        print(f"{args.kills} kills: {args.kills - failures} clean, {failures} failed; the checkpoint on disk "
-              f"holds version {kept}")  # fmt: skip
+        print(
+            f"{args.kills} kills: {args.kills - failures} clean, {failures} failed; the checkpoint on disk "
+            f"holds version {kept}"
+        )
     return 1 if failures else 0
 
 

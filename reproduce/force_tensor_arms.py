@@ -65,9 +65,17 @@ def sums(tensors: dict, n: int, calibration_samples: int) -> tuple[HebbianAccumu
 
 def formed(acc, reservoirs, directions, normalization, ridge, locality, remark3, saturation) -> dict:
     """``Bootstrapper.tensors`` (``form_tensors``) with these settings (centred, as the main job)."""
-    return form_tensors(acc, reservoirs, directions, normalization=normalization, ridge=ridge,
-                        locality=locality, remark3=remark3, centered=True,
-                        motion_saturation=saturation)  # fmt: skip
+    return form_tensors(
+        acc,
+        reservoirs,
+        directions,
+        normalization=normalization,
+        ridge=ridge,
+        locality=locality,
+        remark3=remark3,
+        centered=True,
+        motion_saturation=saturation,
+    )
 
 
 def main() -> None:
@@ -75,8 +83,9 @@ def main() -> None:
     args.add_argument("checkpoint")
     args.add_argument("--subrays", type=int, default=4, help="K of the held-out renders and the probe")
     args.add_argument("--states", type=int, default=64, help="held-out states per motion")
-    args.add_argument("--only", nargs="*", default=None,
-                      help="only the arms whose names contain one of these")
+    args.add_argument(
+        "--only", nargs="*", default=None, help="only the arms whose names contain one of these"
+    )
     opts = args.parse_args()
 
     tensors, meta = load_checkpoint(opts.checkpoint)
@@ -102,8 +111,9 @@ def main() -> None:
         if opts.only is not None and not any(text in name for text in opts.only):
             continue
         t = formed(acc, reservoirs, sim.eye.directions, *settings)
-        ctrl = learned_controller(t["A"], t["B"], cfg, y_offset=t["y_offset"],
-                                  motion_saturation=t["motion_saturation"])  # fmt: skip
+        ctrl = learned_controller(
+            t["A"], t["B"], cfg, y_offset=t["y_offset"], motion_saturation=t["motion_saturation"]
+        )
         cos_tau, cos_f = known_geometry_cosines(cfg, sim.eye, held["both"], ctrl)
         cos_f_trans = known_geometry_cosines(cfg, sim.eye, held["translation"], ctrl)[1]
         w, v = velocity_cosines(ctrl, held["rotation"], held["translation"])

@@ -27,6 +27,7 @@ def pytest_configure(config):
         torch.set_num_threads(share)
         os.environ["OMP_NUM_THREADS"] = str(share)
 
+
 # Absolute tolerances by dtype for quantities of order one (angles in rad, unit vectors).
 TOL = {torch.float32: 2e-5, torch.float64: 1e-11}
 
@@ -69,10 +70,18 @@ def sphere_world(radius: float = 20.0, subdivisions: int = 6):
     v = mesh.vertices.astype(np.float32)
     d = v / np.linalg.norm(v, axis=1, keepdims=True)
     lum = (0.5 + 0.3 * d[:, 0] * d[:, 1] + 0.15 * d[:, 2]).astype(np.float32)
-    return World(name="sphere", vertices=v, faces=mesh.faces.astype(np.int32), vertex_luminance=lum,
-                 uv=None, face_texture=None, textures=(), sky_luminance=0.5,
-                 goal_position=np.zeros(3, np.float32),
-                 flight_box=np.array([[-1, -1, -1], [1, 1, 1]], np.float32))
+    return World(
+        name="sphere",
+        vertices=v,
+        faces=mesh.faces.astype(np.int32),
+        vertex_luminance=lum,
+        uv=None,
+        face_texture=None,
+        textures=(),
+        sky_luminance=0.5,
+        goal_position=np.zeros(3, np.float32),
+        flight_box=np.array([[-1, -1, -1], [1, 1, 1]], np.float32),
+    )
 
 
 def cast_every_body(sim, nearness: bool = True):

@@ -20,10 +20,15 @@ import re
 import textwrap
 
 PROGRAMS = [
-    ("hebbvision-train", "train"), ("hebbvision-eval", "evaluate"), ("hebbvision-fly", "fly"),
-    ("hebbvision-view", "view"), ("hebbvision-compare", "compare"), ("hebbvision-contrast", "contrast"),
-    ("hebbvision-table", "table"), ("hebbvision-fault-table", "fault_table"),
-]  # fmt: skip
+    ("hebbvision-train", "train"),
+    ("hebbvision-eval", "evaluate"),
+    ("hebbvision-fly", "fly"),
+    ("hebbvision-view", "view"),
+    ("hebbvision-compare", "compare"),
+    ("hebbvision-contrast", "contrast"),
+    ("hebbvision-table", "table"),
+    ("hebbvision-fault-table", "fault_table"),
+]
 
 
 def field_docs(cls) -> dict[str, str]:
@@ -54,8 +59,14 @@ def config_reference() -> str:
     out = []
     for name, cls in sections().items():
         docs = field_docs(cls)
-        out += [f"## `{name}`", "", " ".join((cls.__doc__ or "").split()), "",
-                "| key | type | default | meaning |", "|---|---|---|---|"]  # fmt: skip
+        out += [
+            f"## `{name}`",
+            "",
+            " ".join((cls.__doc__ or "").split()),
+            "",
+            "| key | type | default | meaning |",
+            "|---|---|---|---|",
+        ]
         for f in dataclasses.fields(cls):
             kind = str(f.type).replace("|", "\\|")
             meaning = docs.get(f.name, "").replace("|", "\\|")

@@ -57,20 +57,28 @@ def main() -> None:
             "learned (Hebbian)": load_controller(checkpoint, eye=sim.eye),
         }
         rotation, position = initial_poses(sim, goal, level, cfg.sim.batch_size, cfg.run.seed)
-        flights = {name: closed_loop(sim, law, rotation, position, duration, goal=goal)
-                   for name, law in laws.items()}  # fmt: skip
+        flights = {
+            name: closed_loop(sim, law, rotation, position, duration, goal=goal) for name, law in laws.items()
+        }
 
     figure, axes = plt.subplots(1, 2, figsize=(10, 3.5), constrained_layout=True)
     for name, flight in flights.items():
         for axis, errors, unit in ((axes[0], flight.rot_err_deg, "deg"), (axes[1], flight.trans_err_m, "m")):
             line = axis.plot(flight.t, errors.median(dim=1).values, label=name)[0]
-            axis.fill_between(flight.t, errors.min(dim=1).values, errors.max(dim=1).values,
-                              color=line.get_color(), alpha=0.15)  # fmt: skip
+            axis.fill_between(
+                flight.t,
+                errors.min(dim=1).values,
+                errors.max(dim=1).values,
+                color=line.get_color(),
+                alpha=0.15,
+            )
             axis.set_xlabel("time (s)")
             axis.set_ylabel(f"error to the goal ({unit})")
-        print(f"{name}: final rotation error {flight.rot_err_deg[-1].median():.2f} deg, "
-              f"translation {100 * flight.trans_err_m[-1].median():.1f} cm (median of "
-              f"{flight.rot_err_deg.shape[1]} bodies), diverged {int(flight.diverged.sum())}")  # fmt: skip
+        print(
+            f"{name}: final rotation error {flight.rot_err_deg[-1].median():.2f} deg, "
+            f"translation {100 * flight.trans_err_m[-1].median():.1f} cm (median of "
+            f"{flight.rot_err_deg.shape[1]} bodies), diverged {int(flight.diverged.sum())}"
+        )
     axes[0].set_title("rotation")
     axes[1].set_title("translation")
     axes[0].legend()

@@ -59,13 +59,23 @@ def main() -> None:
     parser.add_argument("--ppo", action="store_true", help="also run Stable-Baselines3's PPO (if installed)")
     args = parser.parse_args()
     small_eye = ["--eye.name", "icosphere", "--eye.subdivisions", "2"]  # 162 ommatidia
-    overrides = [*small_eye, "--env.state", "true", "--env.max_rot_deg", "10", "--env.max_trans_m", "0.2",
-                 "--env.duration", "2" if args.tiny else "5"]  # fmt: skip
+    overrides = [
+        *small_eye,
+        "--env.state",
+        "true",
+        "--env.max_rot_deg",
+        "10",
+        "--env.max_trans_m",
+        "0.2",
+        "--env.duration",
+        "2" if args.tiny else "5",
+    ]
     bodies, steps = (8, 60) if args.tiny else (64, 300)
     envs = gymnasium.make_vec(ENV_ID, num_envs=bodies, config="smoke", overrides=overrides)
 
     # 1. fly under the teacher, with exploration noise, and record what it does
     rng = np.random.default_rng(0)
+
     def explore(o):
         return np.clip(teacher(o) + 0.2 * rng.standard_normal((bodies, 6)), -1, 1)
 
@@ -78,8 +88,11 @@ def main() -> None:
     cosine = np.sum(fitted * target) / (np.linalg.norm(fitted) * np.linalg.norm(target))
     print(f"fitted {weights.size} weights on {len(x)} samples; cosine to the teacher's actions {cosine:.2f}")
     # 3. fresh episodes (another seed): the teacher, the cloned policy, no control
-    for name, policy in (("teacher (true state)", teacher), ("cloned (images only)", cloned),
-                         ("no control", lambda o: np.zeros((bodies, 6)))):  # fmt: skip
+    for name, policy in (
+        ("teacher (true state)", teacher),
+        ("cloned (images only)", cloned),
+        ("no control", lambda o: np.zeros((bodies, 6))),
+    ):
         mean_return = rollout(envs, policy, steps, seed=1)[0]
         print(f"{name:>22}: mean reward per step {mean_return:.3f}")
     envs.close()

@@ -35,8 +35,11 @@ def meadow(path: Path, seed: int = 0) -> Path:
     n = 81
     x, y = np.meshgrid(np.linspace(-20, 20, n), np.linspace(-20, 20, n))
     vertices = np.column_stack([x.ravel(), y.ravel(), 0.05 * rng.standard_normal(n * n)])
-    cells = [(i * n + j, i * n + j + 1, (i + 1) * n + j, (i + 1) * n + j + 1)
-             for i in range(n - 1) for j in range(n - 1)]  # fmt: skip
+    cells = [
+        (i * n + j, i * n + j + 1, (i + 1) * n + j, (i + 1) * n + j + 1)
+        for i in range(n - 1)
+        for j in range(n - 1)
+    ]
     faces = [(a, b, c) for a, b, c, _ in cells] + [(b, d, c) for _, b, c, d in cells]
     ground = trimesh.Trimesh(vertices, faces, process=False)
     ground.visual.vertex_colors = np.repeat(rng.integers(40, 200, (n * n, 1)), 3, axis=1)
@@ -77,15 +80,35 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     world, eye = meadow(out / "meadow.glb"), eye_file(out / "eye.csv")
     setting = [
-        "--world.name", "mesh", "--world.path", str(world),   # the loader turns the glTF +Y up to +Z up
-        "--eye.name", "csv", "--eye.path", str(eye),
-        "--eval.goal_position", "[0.0, 0.0, 1.5]",            # 1.5 m above the middle of the meadow
-        "--eval.controllers", "[checkpoint, pd, none]",
-    ]  # fmt: skip
-    size = ["--sim.batch_size", "8", "--eval.trials", "2"] if args.tiny else [
-        "--bootstrap.episodes", "4096", "--bootstrap.force_episodes", "4096",
-        "--bootstrap.force_worlds", "main", "--eval.trials", "10", "--eval.duration", "15",
-    ]  # fmt: skip
+        "--world.name",
+        "mesh",
+        "--world.path",
+        str(world),  # the loader turns the glTF +Y up to +Z up
+        "--eye.name",
+        "csv",
+        "--eye.path",
+        str(eye),
+        "--eval.goal_position",
+        "[0.0, 0.0, 1.5]",  # 1.5 m above the middle of the meadow
+        "--eval.controllers",
+        "[checkpoint, pd, none]",
+    ]
+    size = (
+        ["--sim.batch_size", "8", "--eval.trials", "2"]
+        if args.tiny
+        else [
+            "--bootstrap.episodes",
+            "4096",
+            "--bootstrap.force_episodes",
+            "4096",
+            "--bootstrap.force_worlds",
+            "main",
+            "--eval.trials",
+            "10",
+            "--eval.duration",
+            "15",
+        ]
+    )
     cfg = load_config("smoke" if args.tiny else "forest", setting + size)
 
     # can this eye see rotation and translation at the goal? (train and eval check it too, and warn)

@@ -50,8 +50,9 @@ class ChaseCamera:
     """Chase-camera frames of body poses in ``world`` (see the module docstring); ``anim`` is an
     ``AnimationConfig``; frames are ``4/3 * panel_height`` by ``panel_height`` pixels."""
 
-    def __init__(self, world, anim, goal_rotation: torch.Tensor, goal_position: torch.Tensor,
-                 backend: str = "embree"):  # fmt: skip
+    def __init__(
+        self, world, anim, goal_rotation: torch.Tensor, goal_position: torch.Tensor, backend: str = "embree"
+    ):
         self.anim = anim
         self.height = anim.panel_height
         self.width = 2 * round(2 * self.height / 3)  # 4:3, even (video encoders want even sizes)

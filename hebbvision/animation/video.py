@@ -27,8 +27,18 @@ def _palette() -> Image.Image:
     """A 'P' image holding the fixed 256-colour palette of every GIF."""
     grays = np.repeat(np.linspace(0, 255, 160).round()[:, None], 3, 1)
     rdbu = matplotlib.colormaps["RdBu_r"](np.linspace(0, 1, 80))[:, :3] * 255
-    extra = [(40, 36, 56), (230, 40, 40), (40, 200, 60), (60, 110, 255), (140, 70, 70), (70, 130, 80),
-             (80, 100, 160), (255, 210, 0), (255, 255, 255), (0, 0, 0)]  # fmt: skip
+    extra = [
+        (40, 36, 56),
+        (230, 40, 40),
+        (40, 200, 60),
+        (60, 110, 255),
+        (140, 70, 70),
+        (70, 130, 80),
+        (80, 100, 160),
+        (255, 210, 0),
+        (255, 255, 255),
+        (0, 0, 0),
+    ]
     colours = np.concatenate([grays, rdbu, np.asarray(extra, float)]).round().astype(np.uint8)
     colours = np.concatenate([colours, np.zeros((256 - len(colours), 3), np.uint8)])
     image = Image.new("P", (1, 1))
@@ -97,9 +107,16 @@ class Video:
 
             # yuv420p plays everywhere; sizes are kept even by the callers, so nothing is rescaled
             # veryfast: ~4x less encoding time than x264's default preset, for a slightly larger file
-            self._mp4 = imageio.get_writer(self.path, format="FFMPEG", fps=self.fps, codec="libx264",
-                                           pixelformat="yuv420p", macro_block_size=2, quality=7,
-                                           output_params=["-preset", "veryfast"])  # fmt: skip
+            self._mp4 = imageio.get_writer(
+                self.path,
+                format="FFMPEG",
+                fps=self.fps,
+                codec="libx264",
+                pixelformat="yuv420p",
+                macro_block_size=2,
+                quality=7,
+                output_params=["-preset", "veryfast"],
+            )
         self._mp4.append_data(_even(frame))
 
     def close(self) -> Path:

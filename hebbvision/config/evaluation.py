@@ -29,9 +29,7 @@ class EvalConfig:
     """Region of attraction: initial rotation errors, deg (exact geodesic angle, random axis; p = goal)."""
     trans_levels_m: list[float] = field(default_factory=lambda: [0.25, 0.5, 1.0, 1.5])
     """Region of attraction: initial translation errors, m (exact distance, random clear direction)."""
-    joint_levels: list[list[float]] = field(
-        default_factory=lambda: [[10.0, 0.5], [20.0, 1.0], [30.0, 1.5]]
-    )
+    joint_levels: list[list[float]] = field(default_factory=lambda: [[10.0, 0.5], [20.0, 1.0], [30.0, 1.5]])
     """Region of attraction: joint initial errors, pairs [rotation deg, translation m]."""
     trials: int = 15
     """Monte Carlo runs per level (12 levels x 15 + the example = 181 runs: one batch of 256; the

@@ -48,5 +48,12 @@ def learned_controller(
             return sparse_from_dense(t)
         return DenseTensor(t.float(), trainable, compute_dtype=compute)
 
-    return TensorController(tensor(a_tensor), tensor(b_tensor), gains, d.order, name=name, y_offset=y_offset,
-                            motion_saturation=motion_saturation)  # fmt: skip
+    return TensorController(
+        tensor(a_tensor),
+        tensor(b_tensor),
+        gains,
+        d.order,
+        name=name,
+        y_offset=y_offset,
+        motion_saturation=motion_saturation,
+    )

@@ -16,8 +16,15 @@ from torch import nn
 
 from ..eye.operators import flatten_operator
 
-__all__ = ["ControlTensor", "DenseTensor", "GeometricTensor", "compute_dtype", "law_entries",
-           "law_from_entries", "sparse_from_dense"]  # fmt: skip
+__all__ = [
+    "ControlTensor",
+    "DenseTensor",
+    "GeometricTensor",
+    "compute_dtype",
+    "law_entries",
+    "law_from_entries",
+    "sparse_from_dense",
+]
 
 
 def compute_dtype(precision: str, device: str | torch.device = "cpu") -> torch.dtype:
@@ -203,8 +210,14 @@ def law_from_entries(entries: dict[str, torch.Tensor], name: str, n: int) -> tor
         return None
     idx = idx.long()
     bounds = torch.tensor([n, 3, n])[:, None]
-    if idx.dim() != 2 or idx.shape[0] != 3 or values.shape != (idx.shape[1],) or (
-            idx.numel() and bool(((idx < 0) | (idx >= bounds)).any())):  # fmt: skip
-        raise ValueError(f"its sparse tensor {name} ({tuple(idx.shape)} indices, {tuple(values.shape)} "
-                         f"values) is not a (3, nnz) index set within ({n}, 3, {n}) with nnz values")
+    if (
+        idx.dim() != 2
+        or idx.shape[0] != 3
+        or values.shape != (idx.shape[1],)
+        or (idx.numel() and bool(((idx < 0) | (idx >= bounds)).any()))
+    ):
+        raise ValueError(
+            f"its sparse tensor {name} ({tuple(idx.shape)} indices, {tuple(values.shape)} "
+            f"values) is not a (3, nnz) index set within ({n}, 3, {n}) with nnz values"
+        )
     return torch.sparse_coo_tensor(idx, values, (n, 3, n), check_invariants=False).coalesce()

@@ -50,8 +50,13 @@ class PoseStabilization:
         self.single_observation_space, self.single_action_space = self._spaces()
         self.steps = torch.zeros(num_envs, dtype=torch.long)
         self.diverged = torch.zeros(num_envs, dtype=torch.bool, device=self.sim.device)
-        self.camera = ChaseCamera(self.sim.world, cfg.animation, self.goal.rotation, self.goal.position,
-                                  _camera_backend(cfg)) if render else None  # fmt: skip
+        self.camera = (
+            ChaseCamera(
+                self.sim.world, cfg.animation, self.goal.rotation, self.goal.position, _camera_backend(cfg)
+            )
+            if render
+            else None
+        )
         self.trails: list[list[np.ndarray]] = [[] for _ in range(num_envs)]
         self.obs = None
 
@@ -92,8 +97,9 @@ class PoseStabilization:
         r_goal, p_goal = self.goal.rotation.cpu(), self.goal.position.cpu()
 
         def draw(count):
-            return random_poses_around(r_goal, p_goal, count, ec.max_rot_deg * DEG, ec.max_trans_m,
-                                       exact=False, generator=generator)  # fmt: skip
+            return random_poses_around(
+                r_goal, p_goal, count, ec.max_rot_deg * DEG, ec.max_trans_m, exact=False, generator=generator
+            )
 
         r, p = draw(k)
         lo, hi = (torch.as_tensor(b, dtype=p.dtype) for b in sim.world.flight_box)
@@ -140,8 +146,9 @@ class PoseStabilization:
         a = torch.as_tensor(np.asarray(actions)).to(self.sim.device, self.sim.dtype).reshape(self.num_envs, 6)
         normalized = a.clamp(-1.0, 1.0) if self.ec.actions == "normalized" else a / self.scale
         command = normalized * self.scale if self.ec.actions == "normalized" else a
-        self.obs, self.diverged = guarded_step(self.sim, command[:, :3], command[:, 3:], self.diverged,
-                                               self.ec.nearness)  # fmt: skip
+        self.obs, self.diverged = guarded_step(
+            self.sim, command[:, :3], command[:, 3:], self.diverged, self.ec.nearness
+        )
         self.steps += 1
         self._trail()
         rot, trans, collided, left = self.flags()
@@ -152,8 +159,13 @@ class PoseStabilization:
             reward = reward - ec.action_weight * normalized.square().mean(-1)
         reward = torch.where(terminated, reward + ec.termination_reward, reward)
         truncated = (self.steps.to(terminated.device) >= self.max_steps) & ~terminated
-        return (self.observations(), _np(reward, np.float64), _np(terminated, bool), _np(truncated, bool),
-                self.infos(rot, trans, collided, left))  # fmt: skip
+        return (
+            self.observations(),
+            _np(reward, np.float64),
+            _np(terminated, bool),
+            _np(truncated, bool),
+            self.infos(rot, trans, collided, left),
+        )
 
     def flags(self):
         """-> rotation error (rad), distance to the goal (m), collided, left the flight box; each (B,)."""
@@ -171,8 +183,11 @@ class PoseStabilization:
     def observations(self) -> dict[str, np.ndarray]:
         """The latest observation of every body, fresh numpy arrays (B, ...)."""
         obs, dtype = self.obs, self.np_dtype
-        out = {"y": _np(obs.y, dtype), "y_dot": _np(obs.y_dot, dtype),
-               "goal": np.repeat(_np(self.goal.y, dtype)[None], self.num_envs, 0)}  # fmt: skip
+        out = {
+            "y": _np(obs.y, dtype),
+            "y_dot": _np(obs.y_dot, dtype),
+            "goal": np.repeat(_np(self.goal.y, dtype)[None], self.num_envs, 0),
+        }
         if self.ec.nearness:
             out["mu"] = _np(obs.mu, dtype)
         if self.ec.state:
@@ -189,9 +204,13 @@ class PoseStabilization:
 
     def infos(self, rot, trans, collided, left) -> dict[str, np.ndarray]:
         """Per body: errors to the goal (deg, m) and why it terminated (B,) each."""
-        return {"rot_err_deg": _np(rot / DEG, np.float64), "trans_err_m": _np(trans, np.float64),
-                "diverged": _np(self.diverged, bool), "collided": _np(collided, bool),
-                "left_box": _np(left, bool)}  # fmt: skip
+        return {
+            "rot_err_deg": _np(rot / DEG, np.float64),
+            "trans_err_m": _np(trans, np.float64),
+            "diverged": _np(self.diverged, bool),
+            "collided": _np(collided, bool),
+            "left_box": _np(left, bool),
+        }
 
     # ---- rendering --------------------------------------------------------------------------------
     def _trail(self) -> None:

@@ -100,8 +100,9 @@ class PoseStabilizationVectorEnv(VectorEnv):
         "autoreset_mode": AutoresetMode.NEXT_STEP,
     }
 
-    def __init__(self, num_envs: int | None = None, config=None, overrides=(), render_mode=None, world=None,
-                 eye=None):  # fmt: skip
+    def __init__(
+        self, num_envs: int | None = None, config=None, overrides=(), render_mode=None, world=None, eye=None
+    ):
         cfg = resolve_config(config, overrides)
         self.num_envs = cfg.sim.batch_size if num_envs is None else int(num_envs)
         self.render_mode = _check_mode(render_mode)

@@ -28,8 +28,15 @@ LEARNED = "hebbian"
 _LIGHTING_LAWS = ("hebbian", "pd", "photometric")
 """The laws of the lighting table (the perfect eye's evaluation also holds the paper-scale checkpoint)."""
 
-_FREE = ("controllers", "light_gain", "light_offset", "light_ramp", "sky_luminance", "known_geometry_eye",
-         "allow_other_faults")  # fmt: skip
+_FREE = (
+    "controllers",
+    "light_gain",
+    "light_offset",
+    "light_ramp",
+    "sky_luminance",
+    "known_geometry_eye",
+    "allow_other_faults",
+)
 """eval settings an arm may change without changing the initial conditions or the success test."""
 
 
@@ -66,8 +73,13 @@ def _arm(name: str, summary: dict) -> Arm:
 def _comparable(summary: dict) -> dict:
     cfg = summary["config"]
     ev = {k: v for k, v in cfg["eval"].items() if k not in _FREE}
-    return {"eval": ev, "seed": cfg["run"]["seed"], "world": cfg["world"], "dynamics": cfg["dynamics"],
-            "runs": summary["runs"]["level_index"]}  # fmt: skip
+    return {
+        "eval": ev,
+        "seed": cfg["run"]["seed"],
+        "world": cfg["world"],
+        "dynamics": cfg["dynamics"],
+        "runs": summary["runs"]["level_index"],
+    }
 
 
 def arms_from_summaries(named: dict[str, dict]) -> list[Arm]:
@@ -130,13 +142,27 @@ def fault_rows(arms: list[Arm]) -> list[dict]:
         for label in arm.controllers:
             if label == "none":
                 continue
-            out.append({"fault": arm.fault, "level": arm.level, "controller": label,
-                        **_cell(arm, label, perfect if arm is not perfect else None)})  # fmt: skip
+            out.append(
+                {
+                    "fault": arm.fault,
+                    "level": arm.level,
+                    "controller": label,
+                    **_cell(arm, label, perfect if arm is not perfect else None),
+                }
+            )
     return out
 
 
-_UNITS = {"none": "", "jitter": "°", "mirror": "° RMS", "dead": "", "stuck": "", "gain": "", "offset": "",
-          "acceptance": ""}  # fmt: skip
+_UNITS = {
+    "none": "",
+    "jitter": "°",
+    "mirror": "° RMS",
+    "dead": "",
+    "stuck": "",
+    "gain": "",
+    "offset": "",
+    "acceptance": "",
+}
 
 
 def _level(fault: str, level: float) -> str:
@@ -173,8 +199,10 @@ def fault_table(arms: list[Arm]) -> str:
     ]
     for r in fault_rows(arms):
         learned = _p(r["p_vs_learned"]) if "p_vs_learned" in r else "–"
-        lines.append(f"| {_level(r['fault'], r['level'])} | {r['controller']} | {_rate(r)} | {_delta(r)} | "
-                     f"{learned} | {_errors(r)} |")  # fmt: skip
+        lines.append(
+            f"| {_level(r['fault'], r['level'])} | {r['controller']} | {_rate(r)} | {_delta(r)} | "
+            f"{learned} | {_errors(r)} |"
+        )
     return "\n".join(lines)
 
 
@@ -242,8 +270,16 @@ def fault_figure(arms: list[Arm]) -> Figure:
             y = np.array([r["success"] for _, r in points])
             err = np.array([[r["success"] - r["ci"][0], r["ci"][1] - r["success"]] for _, r in points]).T
             color, marker, line = _STYLE[label]
-            ax.errorbar(x, y, yerr=err, color=color, marker=marker, linestyle=line, capsize=3,
-                        label=_NAMES.get(label, label))  # fmt: skip
+            ax.errorbar(
+                x,
+                y,
+                yerr=err,
+                color=color,
+                marker=marker,
+                linestyle=line,
+                capsize=3,
+                label=_NAMES.get(label, label),
+            )
         ax.set_xlabel(_AXES.get(kind, kind))
         ax.set_ylim(-0.03, 1.03)
         ax.set_ylabel("success rate")

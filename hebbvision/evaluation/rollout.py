@@ -162,8 +162,9 @@ class _Recorder:
         rows = [torch.stack(r + r[-1:] * pad) for r in rows]
         t = dt * torch.arange(rows[0].shape[0], dtype=torch.float64)
         vel = (rows[2], rows[3]) if self.record else (None, None)
-        return Trajectory(t, rows[0], rows[1], *vel, diverged=diverged, left_box=left_box,
-                          settled_at=settled_at)  # fmt: skip
+        return Trajectory(
+            t, rows[0], rows[1], *vel, diverged=diverged, left_box=left_box, settled_at=settled_at
+        )
 
 
 class _Hold:
@@ -275,8 +276,15 @@ def closed_loop(
         return out
 
     policy = controlled_by(controller, goal, nearness)
-    flight = fly(sim, Start(rotation, position), steps, policy, observe=seen, halt=halt if stops else None,
-                 nearness=nearness)  # fmt: skip
+    flight = fly(
+        sim,
+        Start(rotation, position),
+        steps,
+        policy,
+        observe=seen,
+        halt=halt if stops else None,
+        nearness=nearness,
+    )
     if on_step is not None:
         for _ in range(steps + 1 - len(rec.rot)):  # the steps a batch that ended early did not fly
             on_step()

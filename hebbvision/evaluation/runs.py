@@ -66,8 +66,20 @@ def run_item(sim, goal, ctrl, r, p, ev, keep_example: bool, on_step, frames=None
     if keep_example:  # the example's whole trajectory is plotted and animated
         exempt = torch.zeros(len(p), dtype=torch.bool)
         exempt[0] = True
-    traj = closed_loop(sim, ctrl, r, p, ev.duration, record=keep_example, goal=goal, on_step=on_step,
-                       flight_box=box, observe=recorder, settle=settle, exempt=exempt)  # fmt: skip
+    traj = closed_loop(
+        sim,
+        ctrl,
+        r,
+        p,
+        ev.duration,
+        record=keep_example,
+        goal=goal,
+        on_step=on_step,
+        flight_box=box,
+        observe=recorder,
+        settle=settle,
+        exempt=exempt,
+    )
     rot, trans = final_errors(traj, ev.settle_window)
     out = {
         "final_rot": rot.cpu(),
@@ -108,13 +120,15 @@ def controller_summary(items: list[dict], levels: list[Level], index: torch.Tens
     roa = index >= 0
 
     def stats(mask):
-        return level_stats(cat["success"][mask], cat["final_rot"][mask], cat["final_trans"][mask],
-                           cat["settle"][mask])  # fmt: skip
+        return level_stats(
+            cat["success"][mask], cat["final_rot"][mask], cat["final_trans"][mask], cat["settle"][mask]
+        )
 
     per_kind = {kind: [] for kind in KINDS}
     for i, lv in enumerate(levels):
-        per_kind[lv.kind].append({"level": lv.value, "rot_deg": lv.rot_deg, "trans_m": lv.trans_m,
-                                  **stats(index == i)})  # fmt: skip
+        per_kind[lv.kind].append(
+            {"level": lv.value, "rot_deg": lv.rot_deg, "trans_m": lv.trans_m, **stats(index == i)}
+        )
     overall = stats(roa)
     ex = 0  # run 0 is the example
     return {
@@ -155,8 +169,12 @@ def _views_cast(items: list[dict]) -> dict:
     version did not)."""
     if not all("views_cast" in it for it in items):
         return {}
-    return {"views_cast_per_agent_step": round(sum(int(it["views_cast"]) for it in items)
-                                               / max(sum(int(it["agent_steps"]) for it in items), 1), 4)}
+    return {
+        "views_cast_per_agent_step": round(
+            sum(int(it["views_cast"]) for it in items) / max(sum(int(it["agent_steps"]) for it in items), 1),
+            4,
+        )
+    }
 
 
 def _finite(x: torch.Tensor) -> float | None:

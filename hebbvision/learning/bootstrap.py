@@ -181,8 +181,9 @@ class Bootstrapper:
 
         sensed = "omega" if kind == "torque" else "v"
         keep = ("y", "y_dot", sensed) if b.remark2 else ("y", "y_dot")
-        flight = fly(sim, Start(r, p), steps, constant(tau, force), keep=keep, observe=observe,
-                     alongside=alongside)  # fmt: skip
+        flight = fly(
+            sim, Start(r, p), steps, constant(tau, force), keep=keep, observe=observe, alongside=alongside
+        )
         if bool(flight.diverged.any()):
             raise ConfigError(
                 f"bootstrap: {int(flight.diverged.sum())} of {size} {kind} episodes of batch {j} diverged "
@@ -247,17 +248,31 @@ class Bootstrapper:
         res = reservoirs or self.reservoirs
         b = self.cfg.bootstrap
         if self.masked:
-            return form_masked_tensors(acc, res, self.sim.eye.directions, remark3=b.remark3,
-                                       centered=b.centered,
-                                       motion_saturation=b.motion_saturation)  # fmt: skip
-        return form_tensors(acc, res, self.sim.eye.directions, normalization=b.normalization, ridge=b.ridge,
-                            locality=b.locality, remark3=b.remark3, centered=b.centered,
-                            motion_saturation=b.motion_saturation)  # fmt: skip
+            return form_masked_tensors(
+                acc,
+                res,
+                self.sim.eye.directions,
+                remark3=b.remark3,
+                centered=b.centered,
+                motion_saturation=b.motion_saturation,
+            )
+        return form_tensors(
+            acc,
+            res,
+            self.sim.eye.directions,
+            normalization=b.normalization,
+            ridge=b.ridge,
+            locality=b.locality,
+            remark3=b.remark3,
+            centered=b.centered,
+            motion_saturation=b.motion_saturation,
+        )
 
     def controller(self, snapshot: Snapshot | None = None) -> TensorController:
         t = (snapshot or self.snapshot()).tensors
-        return learned_controller(t["A"], t["B"], self.cfg, y_offset=t["y_offset"],
-                                  motion_saturation=t["motion_saturation"])  # fmt: skip
+        return learned_controller(
+            t["A"], t["B"], self.cfg, y_offset=t["y_offset"], motion_saturation=t["motion_saturation"]
+        )
 
     def scalars(self, snapshot: Snapshot) -> dict[str, float]:
         correlations = masked_prop9_correlations if self.masked else prop9_correlations
@@ -283,8 +298,10 @@ class Bootstrapper:
         sums = {k[4:]: v for k, v in tensors.items() if k.startswith("acc.")}
         if self.masked != ("rows" in sums):
             have = "masked" if "rows" in sums else "dense"
-            raise ValueError(f"it holds {have} Hebbian sums, this run keeps {self.statistics} ones "
-                             f"(bootstrap.statistics): resume with bootstrap.statistics {have}")  # fmt: skip
+            raise ValueError(
+                f"it holds {have} Hebbian sums, this run keeps {self.statistics} ones "
+                f"(bootstrap.statistics): resume with bootstrap.statistics {have}"
+            )
         (self._acc.load_sums if self.masked else self._acc.load_state_dict)(sums)
         for kind, res in self.reservoirs.items():
             prefix = f"reservoir.{kind}."

@@ -12,8 +12,15 @@ from .calibration import calibration_factor
 from .hebbian import HebbianAccumulator
 from .masked import MaskedHebbianAccumulator, pair_matrix
 
-__all__ = ["cross_with_directions", "finish_tensors", "form_masked_tensors", "form_tensors", "locality_mask",
-           "masked_prop9_correlations", "prop9_correlations"]  # fmt: skip
+__all__ = [
+    "cross_with_directions",
+    "finish_tensors",
+    "form_masked_tensors",
+    "form_tensors",
+    "locality_mask",
+    "masked_prop9_correlations",
+    "prop9_correlations",
+]
 
 
 def form_tensors(
@@ -103,8 +110,10 @@ def finish_tensors(
     ``motion_saturation``: the controller's ``saturate_motion`` alpha (None: off), calibrated with.
     Returns raw A, B (swapped), calibration factors, calibrated A, B, y_offset and motion_saturation.
     """
-    a_raw, b_raw = (t.permute(2, 1, 0).coalesce() if t.is_sparse else t.permute(2, 1, 0).contiguous()
-                    for t in (a_raw, b_raw))  # fmt: skip
+    a_raw, b_raw = (
+        t.permute(2, 1, 0).coalesce() if t.is_sparse else t.permute(2, 1, 0).contiguous()
+        for t in (a_raw, b_raw)
+    )
     torque, force = reservoirs["torque"], reservoirs["force"]
     sat = motion_saturation
 

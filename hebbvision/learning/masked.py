@@ -17,8 +17,14 @@ from torch import nn
 from ..config import ConfigError
 from .pair_kernel import pair_sums
 
-__all__ = ["MASKED_FROM", "MaskedHebbianAccumulator", "calibration_capacity", "mask_from_images",
-           "pair_matrix", "statistics_mode"]  # fmt: skip
+__all__ = [
+    "MASKED_FROM",
+    "MaskedHebbianAccumulator",
+    "calibration_capacity",
+    "mask_from_images",
+    "pair_matrix",
+    "statistics_mode",
+]
 
 MASKED_FROM = 2500
 """``bootstrap.statistics: auto`` keeps masked sums from this many ommatidia on (with a locality mask):
@@ -55,11 +61,15 @@ def statistics_mode(b, n: int, world_size: int = 1) -> str:
     if b.locality is None:
         raise ConfigError(f"bootstrap.statistics masked keeps bootstrap.locality's entries: set it {fix}")
     if b.normalization != "none":
-        raise ConfigError(f"bootstrap.statistics masked forms A = M, B = N (bootstrap.normalization none), "
-                          f"not {b.normalization!r}: set --bootstrap.normalization none, {fix}")  # fmt: skip
+        raise ConfigError(
+            f"bootstrap.statistics masked forms A = M, B = N (bootstrap.normalization none), "
+            f"not {b.normalization!r}: set --bootstrap.normalization none, {fix}"
+        )
     if world_size != 1:
-        raise ConfigError(f"bootstrap.statistics masked learns its mask from one process's first batch; "
-                          f"{world_size} processes were started: run one, {fix}")  # fmt: skip
+        raise ConfigError(
+            f"bootstrap.statistics masked learns its mask from one process's first batch; "
+            f"{world_size} processes were started: run one, {fix}"
+        )
     return mode
 
 
@@ -93,8 +103,9 @@ def pair_matrix(rows: torch.Tensor, cols: torch.Tensor, values: torch.Tensor, n:
     """(nnz,) pairs and (nnz,) or (nnz, 3) values -> the (n, n) or (n, 3, n) sparse COO tensor T[u, s] or
     T[u, k, s] holding them (the masked entries; zero elsewhere), coalesced."""
     if values.dim() == 1:
-        return torch.sparse_coo_tensor(torch.stack([rows, cols]), values, (n, n), is_coalesced=True,
-                                       check_invariants=False)  # fmt: skip
+        return torch.sparse_coo_tensor(
+            torch.stack([rows, cols]), values, (n, n), is_coalesced=True, check_invariants=False
+        )
     three = values.shape[1]
     k = torch.arange(three).repeat(len(rows))
     idx = torch.stack([rows.repeat_interleave(three), k, cols.repeat_interleave(three)])
@@ -107,8 +118,10 @@ def masked_correlation(command, y_dot, y, rows, cols) -> torch.Tensor:
     temporaries): n k S products instead of the dense n^2 S. The reference (any dtype and device) of
     ``pair_kernel.pair_sums``, the CPU float32 path."""
     chunk = max(1, _CHUNK_ELEMENTS // max(1, len(y)))
-    out = [command.T @ (y_dot[:, rows[c : c + chunk]] * y[:, cols[c : c + chunk]])
-           for c in range(0, len(rows), chunk)]  # fmt: skip
+    out = [
+        command.T @ (y_dot[:, rows[c : c + chunk]] * y[:, cols[c : c + chunk]])
+        for c in range(0, len(rows), chunk)
+    ]
     return torch.cat(out, 1).T if out else torch.zeros(0, 3, dtype=y.dtype)
 
 
@@ -178,8 +191,11 @@ class MaskedHebbianAccumulator(nn.Module):
                 sums[f"{name}y_sum"] = (command.T @ y_dot).T
                 sums[f"{name}_weight"] = count
         if yy is None:
-            yy = pair_sums(y, y_dot, None, self.rows, self.cols)[1] if fast else masked_second_moment(
-                y, self.rows, self.cols)  # fmt: skip
+            yy = (
+                pair_sums(y, y_dot, None, self.rows, self.cols)[1]
+                if fast
+                else masked_second_moment(y, self.rows, self.cols)
+            )
         sums.update(y_sum=y.sum(0), yy_sum=yy, y_weight=count)
         return sums
 
@@ -229,13 +245,16 @@ class MaskedHebbianAccumulator(nn.Module):
         if missing:
             raise ValueError(f"no masked Hebbian sums {', '.join(missing)} (a dense-statistics checkpoint?)")
         if int(state["locality"]) != self.neighbours:
-            raise ValueError(f"its mask keeps {int(state['locality'])} neighbours per ommatidium, not "
-                             f"bootstrap.locality = {self.neighbours}: a masked run keeps its mask's one")
+            raise ValueError(
+                f"its mask keeps {int(state['locality'])} neighbours per ommatidium, not "
+                f"bootstrap.locality = {self.neighbours}: a masked run keeps its mask's one"
+            )
         nnz = len(state["rows"])
         for name, value in state.items():
             expected = getattr(self, name).shape[1:] if name in ("M_sum", "N_sum") else None
-            if name in ("rows", "cols", "M_sum", "N_sum", "yy_sum") and (len(value) != nnz or (
-                    expected is not None and value.shape[1:] != expected)):  # fmt: skip
+            if name in ("rows", "cols", "M_sum", "N_sum", "yy_sum") and (
+                len(value) != nnz or (expected is not None and value.shape[1:] != expected)
+            ):
                 raise ValueError(f"masked Hebbian sum {name} of shape {tuple(value.shape)} for {nnz} pairs")
         for name, value in state.items():
             setattr(self, name, value.clone())

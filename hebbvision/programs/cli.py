@@ -27,9 +27,15 @@ from ..util.interrupts import (
 )
 
 __all__ = [
-    "compare_main", "contrast_main", "eval_main", "fault_table_main", "fly_main", "table_main",
-    "train_main", "view_main",
-]  # fmt: skip
+    "compare_main",
+    "contrast_main",
+    "eval_main",
+    "fault_table_main",
+    "fly_main",
+    "table_main",
+    "train_main",
+    "view_main",
+]
 
 
 def user_errors() -> tuple[type[Exception], ...]:
@@ -43,8 +49,16 @@ def user_errors() -> tuple[type[Exception], ...]:
     from ..sim.simulator import NoFreePoseError
     from .table import TableError
 
-    return (ConfigError, CheckpointError, EvalSetupError, EyeError, NoFreePoseError, RunDirError,
-            WorldLoadError, TableError)  # fmt: skip
+    return (
+        ConfigError,
+        CheckpointError,
+        EvalSetupError,
+        EyeError,
+        NoFreePoseError,
+        RunDirError,
+        WorldLoadError,
+        TableError,
+    )
 
 
 def run_program(prog: str, module: str, argv: list[str] | None) -> int:

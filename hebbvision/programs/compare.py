@@ -40,7 +40,8 @@ from ..config import Config, ConfigError, config_to_dict, with_subrays
 from ..control import law_from_config, make_law
 from ..evaluation import Criteria, closed_loop, final_errors, success
 from ..learning import Bootstrapper, ForwardModelRegression, HeldOut, PolicyRegression, known_geometry_cosines
-from ..runs.rundir import RunDir, claimed, open_writer, peak_rss_mb, write_json
+from ..runs.processes import peak_rss_mb
+from ..runs.rundir import RunDir, claimed, open_writer, write_json
 from ..sim.simulator import Simulator
 from .options import parse_program
 
@@ -109,9 +110,7 @@ class _Scorer:
             out["cosine_tau"], out["cosine_f"] = known_geometry_cosines(
                 self.cfg, self.sim.eye, self.heldout, controller
             )
-        traj = closed_loop(
-            self.sim, controller, self.r0, self.p0, o.duration, record=False, goal=self.goal
-        )
+        traj = closed_loop(self.sim, controller, self.r0, self.p0, o.duration, record=False, goal=self.goal)
         ok = success(traj, self.criteria)
         rot, trans = final_errors(traj, self.criteria.settle_window_s)
         out["success"] = float(ok.float().mean())

@@ -22,8 +22,6 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-from PIL import Image
 from tqdm import tqdm
 
 from ..animation import frame_schedule
@@ -40,34 +38,34 @@ from ..evaluation import (
     run_item,
 )
 from ..evaluation.certificate import probe
-from ..evaluation.figures import certificate_figure, convergent_figure, roa_figure
 from ..evaluation.items import ItemStore, controller_identity, evaluation_key
-from ..evaluation.table import basin_extent, level_table, markdown_table
+from ..evaluation.table import basin_extent
 from ..eye.faults import eye_from_config
 from ..runs.checkpoint import checkpoint_config, read_meta
-from ..runs.rundir import (
-    RunDir,
-    atomic_path,
-    atomic_write_text,
-    claimed,
-    distributed,
-    gather_objects,
-    open_writer,
-    sum_over_ranks,
-    write_json,
-)
-from ..runs.tensorboard import figure_image, raised_by_tensorboard
+from ..runs.processes import distributed, gather_objects, sum_over_ranks
+from ..runs.rundir import RunDir, claimed
+from ..runs.tensorboard import raised_by_tensorboard
 from ..scenes import world_from_config
 from ..sim.simulator import Lighting, Simulator
 from ..util.atomic import disk_error
+from .eval_files import write_results, write_trajectories
 from .fly import write_animations
 from .options import parse_program
 
 __all__ = ["OUTPUTS", "EvalOptions", "evaluate", "main"]
 
 PROG = "hebbvision-eval"
-OUTPUTS = ("summary.json", "results.md", "config.yaml", "run.json", "figures", "tb", "animations", "items",
-           "trajectories.npz")
+OUTPUTS = (
+    "summary.json",
+    "results.md",
+    "config.yaml",
+    "run.json",
+    "figures",
+    "tb",
+    "animations",
+    "items",
+    "trajectories.npz",
+)
 """What an evaluation writes in its directory."""
 
 
@@ -174,27 +172,19 @@ def _evaluate(cfg: Config, run: RunDir, checkpoints, progress: bool, resume: boo
     # which code flew the items: a resumed evaluation may mix versions (its key guards only the config)
     summary["items_by_code_version"] = dict(sorted(sum(by_code, Counter()).items()))
     summary["seconds"] = round(time.perf_counter() - start, 3)
-    _write(out, cfg, summary, {e.label: merged[(c, 0)]["example"] for c, e in enumerate(controllers)})
+    write_results(out, cfg, summary, {e.label: merged[(c, 0)]["example"] for c, e in enumerate(controllers)})
     if ev.save_trajectories:
-        _write_trajectories(out / "trajectories.npz", controllers, merged, n_batches, index, sim.dt)
+        write_trajectories(out / "trajectories.npz", controllers, merged, n_batches, index, sim.dt)
     if frames is not None:
-        _animate(out, cfg, world, eye, goal, {e.label: merged[(c, 0)]["example"]["flight"]
-                                              for c, e in enumerate(controllers)})  # fmt: skip
+        _animate(
+            out,
+            cfg,
+            world,
+            eye,
+            goal,
+            {e.label: merged[(c, 0)]["example"]["flight"] for c, e in enumerate(controllers)},
+        )
     return summary
-
-
-def _write_trajectories(path: Path, controllers, merged, n_batches: int, index, dt: float) -> None:
-    """DIR/trajectories.npz (atomic): "<label>/rot_err_deg", "<label>/trans_err_m" (T, N) and
-    "<label>/failed" (N,; diverged or left the box) per controller in the global run order,
-    "level_index" (N,; -1 the example) and "t" (T,) s."""
-    arrays = {"level_index": index.numpy()}
-    for c, e in enumerate(controllers):
-        for name in ("rot_err_deg", "trans_err_m", "failed"):
-            parts = [np.asarray(merged[(c, j)]["trajectory"][name]) for j in range(n_batches)]
-            arrays[f"{e.label}/{name}"] = np.concatenate(parts, axis=-1)
-    arrays["t"] = dt * np.arange(arrays[f"{controllers[0].label}/rot_err_deg"].shape[0])
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
 
 
 def flight_lighting(ev) -> Lighting:
@@ -241,8 +231,17 @@ class _Flights:
                     bar.update(steps)
                     continue
                 sl = self.batches[j]
-                results[(c, j)] = run_item(self.sim, self.goal, modules[label], self.r0[sl], self.p0[sl],
-                                           self.ev, j == 0, lambda: bar.update(1), frames)  # fmt: skip
+                results[(c, j)] = run_item(
+                    self.sim,
+                    self.goal,
+                    modules[label],
+                    self.r0[sl],
+                    self.p0[sl],
+                    self.ev,
+                    j == 0,
+                    lambda: bar.update(1),
+                    frames,
+                )
                 self.store.save(desc, who, j, results[(c, j)])
         finally:
             bar.close()
@@ -282,60 +281,6 @@ def _animate(out: Path, cfg, world, eye, goal, flights: dict) -> None:
             writer.close()
 
 
-def _write(out: Path, cfg, summary: dict, examples: dict) -> None:
-    """summary.json (atomic), figures/*.png and TensorBoard (tb/) from the gathered results."""
-    ev = cfg.eval
-    (out / "figures").mkdir(parents=True, exist_ok=True)
-    world = summary["world"]["name"]
-    writer = open_writer(out / "tb", cfg)
-    title = f"{world}: from {ev.example_rot_deg:g} deg and {ev.example_trans_m:g} m"
-    figures = {
-        "convergent_example": convergent_figure(
-            examples,
-            max(ev.success_rot_deg, ev.success_fraction * ev.example_rot_deg),
-            max(ev.success_trans_m, ev.success_fraction * ev.example_trans_m),
-            title,
-        ),
-        "region_of_attraction": roa_figure(
-            {k: v["success_rate"] for k, v in summary["controllers"].items()},
-            f"{world}: region of attraction",
-        ),
-    }
-    certified = {k: v["certificate"] for k, v in summary["controllers"].items() if "certificate" in v}
-    if certified:
-        figures["certificate"] = certificate_figure(certified, f"{world}: linearization at the goal")
-    for name, fig in figures.items():
-        image = figure_image(fig)  # drawn once, for the PNG and for TensorBoard
-        Image.fromarray(image).save(out / "figures" / f"{name}.png")
-        writer.add_image(f"figures/{name}", image, 0, dataformats="HWC")
-    for label, ex in examples.items():
-        series = {
-            "rot_err_deg": ex["rot_err_deg"],
-            "trans_err_m": ex["trans_err_m"],
-            "angular_speed_deg_s": np.degrees(np.linalg.norm(ex["omega"], axis=-1)),
-            "linear_speed_m_s": np.linalg.norm(ex["v"], axis=-1),
-        }
-        for name, values in series.items():
-            for i, value in enumerate(values):  # step = time index (t = step * dynamics.dt)
-                writer.add_scalar(f"example/{name}/{label}", float(value), i)
-    for label, entry in summary["controllers"].items():
-        for kind, levels in entry["success_rate"].items():
-            for i, e in enumerate(levels):
-                writer.add_scalar(f"roa/{kind}/{label}", e["success_rate"], i)
-        writer.add_scalar(f"eval/overall_success_rate/{label}", entry["overall_success_rate"], 0)
-    table = markdown_table([summary]) + "\n\n" + level_table([summary])
-    writer.add_text("results", table)  # TensorBoard renders Markdown tables in its text tab
-    writer.add_text("summary", "```json\n" + json.dumps(_brief(summary), indent=2) + "\n```")
-    writer.close()
-    atomic_write_text(out / "results.md", table + "\n")
-    write_json(out / "summary.json", summary)
-
-
-def _brief(summary: dict) -> dict:
-    """The summary without the config (TensorBoard text)."""
-    return {k: v for k, v in summary.items() if k != "config"}
-
-
 def _checkpoint_base(argv: list[str], tmpdir: str) -> list[str]:
     """With --checkpoint and no --config: argv with the first checkpoint's stored config as --config."""
     checkpoints = _option_values(argv, "--checkpoint")
@@ -371,15 +316,20 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmpdir:
         argv = _checkpoint_base(argv, tmpdir)
         cfg, options = parse_program(argv, PROG, main.__doc__, EvalOptions)
-    with RunDir.claim(options.out, PROG, OUTPUTS, overwrite=options.overwrite,
-                      continuing=options.resume) as run:  # fmt: skip
+    with RunDir.claim(
+        options.out, PROG, OUTPUTS, overwrite=options.overwrite, continuing=options.resume
+    ) as run:
         try:
-            summary = evaluate(cfg, run, options.checkpoint or (), progress=options.progress,
-                               resume=options.resume)  # fmt: skip
+            summary = evaluate(
+                cfg, run, options.checkpoint or (), progress=options.progress, resume=options.resume
+            )
         except KeyboardInterrupt:  # Ctrl-C, SIGTERM, SIGUSR1: the finished work items are kept
             if run.started:
-                print(f"\n{PROG}: the finished work items are in {run / 'items'}; continue with the same "
-                      f"command and {_resume_options(run)}", file=sys.stderr)  # fmt: skip
+                print(
+                    f"\n{PROG}: the finished work items are in {run / 'items'}; continue with the same "
+                    f"command and {_resume_options(run)}",
+                    file=sys.stderr,
+                )
             raise
         except OSError as err:  # a full disk: the finished work items are kept as well
             failed = disk_error(err, run / "tb" if raised_by_tensorboard(err) else run.path)
@@ -389,8 +339,12 @@ def main(argv: list[str] | None = None) -> int:
             raise failed.with_hint(hint) from None
     out = run.path
     if summary:
-        keys = ("overall_success_rate", "median_final_rot_err_deg", "median_final_trans_err_m",
-                "median_settling_time_s")  # fmt: skip
+        keys = (
+            "overall_success_rate",
+            "median_final_rot_err_deg",
+            "median_final_trans_err_m",
+            "median_settling_time_s",
+        )
         brief = {label: {k: c[k] for k in keys} for label, c in summary["controllers"].items()}
         print(json.dumps(brief, indent=2))
         print(f"summary: {out / 'summary.json'}  figures: {out / 'figures'}")

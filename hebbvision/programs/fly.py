@@ -49,9 +49,7 @@ class FlyOptions:
     """Show a progress bar."""
     checkpoint: list[str] | None = field(
         default=None,
-        metadata={
-            "append": "A learned controller (checkpoint.safetensors); repeat for several."
-        },
+        metadata={"append": "A learned controller (checkpoint.safetensors); repeat for several."},
     )
     """Repeatable (``append``): one learned controller per ``--checkpoint``."""
 
@@ -87,8 +85,17 @@ def main(argv: list[str] | None = None) -> int:
         with tqdm(total=steps * len(controllers), unit="step", disable=not options.progress) as bar:
             for e in controllers:
                 recorder = FlightRecorder(stride, count)
-                closed_loop(sim, e.module, r, p, ev.duration, record=False, goal=goal,
-                            on_step=lambda: bar.update(1), observe=recorder)  # fmt: skip
+                closed_loop(
+                    sim,
+                    e.module,
+                    r,
+                    p,
+                    ev.duration,
+                    record=False,
+                    goal=goal,
+                    on_step=lambda: bar.update(1),
+                    observe=recorder,
+                )
                 flights[e.label] = recorder.record(sim.dt)
         for path in write_animations(run.path, cfg, world, eye, goal, flights).values():
             print(path)

@@ -34,15 +34,8 @@ from ..runs.checkpoint import (
     require_meta,
     save_checkpoint,
 )
-from ..runs.rundir import (
-    RunDir,
-    claimed,
-    deferred_interrupts,
-    distributed,
-    open_writer,
-    sum_over_ranks,
-    write_json,
-)
+from ..runs.processes import distributed, sum_over_ranks
+from ..runs.rundir import RunDir, claimed, deferred_interrupts, open_writer, write_json
 from ..runs.tensorboard import raised_by_tensorboard, receptive_field_images
 from ..sim.simulator import Simulator
 from ..util.atomic import WriteError, disk_error
@@ -50,8 +43,16 @@ from ..util.interrupts import stop_name, stop_status
 from .options import parse_program
 from .resume import check_resume
 
-__all__ = ["CHECKPOINT", "OUTPUTS", "PROG", "TrainOptions", "main", "resume_from", "save_learner_checkpoint",
-           "train"]  # fmt: skip
+__all__ = [
+    "CHECKPOINT",
+    "OUTPUTS",
+    "PROG",
+    "TrainOptions",
+    "main",
+    "resume_from",
+    "save_learner_checkpoint",
+    "train",
+]
 
 PROG = "hebbvision-train"
 CHECKPOINT = "checkpoint.safetensors"
@@ -363,6 +364,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     if summary:
         print(json.dumps(summary, indent=2))
-        print(f"tensorboard --logdir {shlex.quote(str(Path(summary['checkpoint']).parent / 'tb'))}",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"tensorboard --logdir {shlex.quote(str(Path(summary['checkpoint']).parent / 'tb'))}",
+            file=sys.stderr,
+        )
     return stop_status(summary["stopped_by"]) if summary.get("interrupted") else 0

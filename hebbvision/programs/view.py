@@ -16,8 +16,11 @@ from .options import parse_program
 __all__ = ["OUTPUTS", "PROG", "ViewOptions", "main"]
 
 PROG = "hebbvision-view"
-PICTURES = tuple(f"{kind}_{projection}.png" for kind in ("luminance", "nearness")
-                 for projection in ("cylindrical", "mollweide"))  # fmt: skip
+PICTURES = tuple(
+    f"{kind}_{projection}.png"
+    for kind in ("luminance", "nearness")
+    for projection in ("cylindrical", "mollweide")
+)
 OUTPUTS = (*PICTURES, "config.yaml", "run.json")
 """What a view writes in its directory."""
 

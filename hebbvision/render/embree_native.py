@@ -177,8 +177,10 @@ class NativeScene:
         self.close()
 
     def __reduce__(self):
-        raise TypeError("a NativeScene does not pickle (an Embree BVH lives in native memory): build one "
-                        "per process from the mesh, or inherit the parent's through fork")
+        raise TypeError(
+            "a NativeScene does not pickle (an Embree BVH lives in native memory): build one "
+            "per process from the mesh, or inherit the parent's through fork"
+        )
 
 
 def rayhit_buffer() -> np.ndarray:
@@ -231,8 +233,20 @@ def cast_rays(fn, scene, rayhit, origins, dirs, t_out, face_out, bary_out, tfar)
     address = np.uintp(rayhit.ctypes.data)
     for rr in range(origins.shape[0]):
         r = np.uintp(rr)
-        face = trace(fn, scene, address, rayhit, words, origins[r, 0], origins[r, 1], origins[r, 2],
-                     dirs[r, 0], dirs[r, 1], dirs[r, 2], tfar)  # fmt: skip
+        face = trace(
+            fn,
+            scene,
+            address,
+            rayhit,
+            words,
+            origins[r, 0],
+            origins[r, 1],
+            origins[r, 2],
+            dirs[r, 0],
+            dirs[r, 1],
+            dirs[r, 2],
+            tfar,
+        )
         face_out[r] = face
         if face >= 0:
             t_out[r], bary_out[r, 0], bary_out[r, 1] = rayhit[RH_TFAR], rayhit[RH_U], rayhit[RH_V]

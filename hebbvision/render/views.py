@@ -118,8 +118,11 @@ def _pose(poses, b):
 @numba.njit(cache=True, nogil=True, inline="always")
 def _rotate(rot, x, y, z):
     """R (9 entries, row-major) times the body-frame direction (x, y, z), with torch's rounding."""
-    return (_dot3(rot[0], rot[1], rot[2], x, y, z), _dot3(rot[3], rot[4], rot[5], x, y, z),
-            _dot3(rot[6], rot[7], rot[8], x, y, z))  # fmt: skip
+    return (
+        _dot3(rot[0], rot[1], rot[2], x, y, z),
+        _dot3(rot[3], rot[4], rot[5], x, y, z),
+        _dot3(rot[6], rot[7], rot[8], x, y, z),
+    )
 
 
 @numba.njit(cache=True, nogil=True)
@@ -253,8 +256,20 @@ def render_bodies(
     count = (b1 - b0) * eye.n * stride
     if isinstance(scene, NativeScene):
         hits, dirs = scratch.hits(count)
-        _cast_bodies(scene.intersect1, scene.handle, scratch.rayhit, poses, b0, b1, body_dirs,
-                     hits["primID"], hits["tfar"], hits["u"], hits["v"], dirs)  # fmt: skip
+        _cast_bodies(
+            scene.intersect1,
+            scene.handle,
+            scratch.rayhit,
+            poses,
+            b0,
+            b1,
+            body_dirs,
+            hits["primID"],
+            hits["tfar"],
+            hits["u"],
+            hits["v"],
+            dirs,
+        )
     else:
         origins, dirs = scratch.rays(count)
         _world_rays(poses, b0, b1, body_dirs, origins, dirs)

@@ -9,20 +9,16 @@
 - ``open_writer``: the TensorBoard writer of a run, with the resolved config as text (and the goal image);
 - ``deferred_interrupts`` (from ``hebbvision.util.interrupts``): Ctrl-C held back while a file that matters is
   written;
-- ``peak_rss_mb``: peak memory of the process;
-- ``distributed``, ``sum_over_ranks``, ``gather_objects``: torch.distributed (torchrun) helpers.
 """
 
 from __future__ import annotations
 
-import atexit
 import contextlib
 import datetime
 import fcntl
 import json
 import os
 import re
-import resource
 import shutil
 import socket
 import sys
@@ -30,7 +26,6 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import torch
-import torch.distributed as dist
 
 from .. import __version__
 from ..config import Config, config_yaml, save_config
@@ -48,11 +43,7 @@ __all__ = [
     "atomic_write_text",
     "claimed",
     "deferred_interrupts",
-    "distributed",
-    "gather_objects",
     "open_writer",
-    "peak_rss_mb",
-    "sum_over_ranks",
     "write_json",
 ]
 
@@ -198,8 +189,13 @@ class RunDir:
         self._writing = True  # from here on the directory holds this run's files (``abandon``)
         for name in dict.fromkeys(self._replace):
             _remove(self.path / name)
-        record = {"program": self.program, "started": _now(), "argv": sys.argv, "hebbvision": __version__,
-                  "code": code_version()}
+        record = {
+            "program": self.program,
+            "started": _now(),
+            "argv": sys.argv,
+            "hebbvision": __version__,
+            "code": code_version(),
+        }
         previous = self.path / RUN_FILE
         if self._continuing and previous.is_file():
             with contextlib.suppress(ValueError, OSError):
@@ -351,46 +347,3 @@ def open_writer(directory: str | os.PathLike, cfg: Config, eye=None, goal_y: tor
     if eye is not None and goal_y is not None:
         writer.add_image("eye/goal_view", eye_image(eye, goal_y, title="goal image"), 0, dataformats="HWC")
     return writer
-
-
-def peak_rss_mb() -> float:
-    """Peak resident memory of this process (the renderer's worker processes not included), MB."""
-    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # kilobytes on Linux, bytes on macOS
-    return round(kb / (1024.0 if sys.platform != "darwin" else 1024.0**2), 1)
-
-
-def distributed() -> tuple[int, int]:
-    """(rank, world size); initializes torch.distributed when launched by torchrun (gloo on CPU)."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world > 1 and not dist.is_initialized():
-        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
-        # Torn down while the interpreter is still whole: a process group left to the interpreter's
-        # finalization can abort the process as it exits ("terminate called without an active
-        # exception", gloo's worker threads; seen once in CI after a rank had finished its work).
-        atexit.register(_destroy_process_group)
-    if dist.is_available() and dist.is_initialized():
-        return dist.get_rank(), dist.get_world_size()
-    return 0, 1
-
-
-def _destroy_process_group() -> None:
-    if dist.is_initialized():
-        dist.destroy_process_group()
-
-
-def sum_over_ranks(value: int) -> int:
-    """``value`` summed over the torch.distributed processes (itself when not distributed)."""
-    if dist.is_available() and dist.is_initialized():
-        t = torch.tensor([value], dtype=torch.int64)
-        dist.all_reduce(t)
-        return int(t)
-    return int(value)
-
-
-def gather_objects(obj, world_size: int) -> list:
-    """Every rank's ``obj`` (picklable), in rank order (a collective: every rank calls it)."""
-    if world_size == 1:
-        return [obj]
-    out = [None] * world_size
-    dist.all_gather_object(out, obj)
-    return out

@@ -22,9 +22,14 @@ import trimesh
 from .world import World
 
 __all__ = [
-    "RENDER_RESOLUTION_M", "UP_AXES", "NoLuminanceError", "WorldLoadError", "format_up_axis", "load_world",
+    "RENDER_RESOLUTION_M",
+    "UP_AXES",
+    "NoLuminanceError",
+    "WorldLoadError",
+    "format_up_axis",
+    "load_world",
     "luma",
-]  # fmt: skip
+]
 
 _LUMA = np.array([0.2126, 0.7152, 0.0722])  # ITU-R BT.709
 RENDER_RESOLUTION_M = 1e-3

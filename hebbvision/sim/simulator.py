@@ -254,8 +254,12 @@ class Simulator:
         self.state = self._advance(self.state, a, b)
         if self._held is not None:  # held bodies stay exactly where they were stopped, whatever the command
             held = self._held[:, None]
-            self.state = BodyState(*(torch.where(held, getattr(before, k), getattr(self.state, k))
-                                     for k in ("q", "p", "omega", "v")))  # fmt: skip
+            self.state = BodyState(
+                *(
+                    torch.where(held, getattr(before, k), getattr(self.state, k))
+                    for k in ("q", "p", "omega", "v")
+                )
+            )
         rendered, mu = self._render(nearness)
         return Observation(*self.photoreceptors.step(rendered), mu, self.state)
 

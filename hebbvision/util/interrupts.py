@@ -42,7 +42,7 @@ class Stopped(KeyboardInterrupt):
 
 
 def stop_name(signum: int) -> str:
-    """"Ctrl-C" for SIGINT, else the signal's name ("SIGTERM")."""
+    """ "Ctrl-C" for SIGINT, else the signal's name ("SIGTERM")."""
     return "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
 
 

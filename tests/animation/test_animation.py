@@ -188,15 +188,30 @@ def test_smoke_eval_writes_one_animation_per_controller(tmp_path):
     import imageio.v2 as imageio
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    cfg = smoke("--animation.enabled", "true", "--animation.panel_height", "48",
-                "--eval.controllers", "[pd, none]", "--eval.rot_levels_deg", "[5.0]",
-                "--eval.trans_levels_m", "[]", "--eval.joint_levels", "[]", "--eval.trials", "1")  # fmt: skip
+    cfg = smoke(
+        "--animation.enabled",
+        "true",
+        "--animation.panel_height",
+        "48",
+        "--eval.controllers",
+        "[pd, none]",
+        "--eval.rot_levels_deg",
+        "[5.0]",
+        "--eval.trans_levels_m",
+        "[]",
+        "--eval.joint_levels",
+        "[]",
+        "--eval.trials",
+        "1",
+    )
     evaluate(cfg, tmp_path, progress=False)
     animations = tmp_path / "animations"
     assert {p.name for p in animations.iterdir()} == {"pd.mp4", "none.mp4", "side_by_side.mp4"}
     width = 3 * 96 + 64 + 3 * 4  # three eye maps (2:1), the chase camera (4:3), gaps
-    videos = {name: np.stack(list(imageio.get_reader(animations / f"{name}.mp4").iter_data()))
-              for name in ("pd", "none")}  # fmt: skip
+    videos = {
+        name: np.stack(list(imageio.get_reader(animations / f"{name}.mp4").iter_data()))
+        for name in ("pd", "none")
+    }
     for frames in videos.values():
         assert frames.shape == (7, 14 + 48, width, 3)
     side = list(imageio.get_reader(animations / "side_by_side.mp4").iter_data())
@@ -219,9 +234,24 @@ def test_fly_program_writes_the_example_of_one_controller(tmp_path, capsys):
     the frames of animation.fps / speed; one controller: no side-by-side video."""
     from hebbvision.programs.cli import fly_main
 
-    argv = ["--config", str(SMOKE), "--eval.controllers", "[pd]", "--eval.duration", "0.3",
-            "--animation.format", "gif", "--animation.fps", "20", "--animation.panel_height", "32",
-            "--out", str(tmp_path), "--progress", "false"]  # fmt: skip
+    argv = [
+        "--config",
+        str(SMOKE),
+        "--eval.controllers",
+        "[pd]",
+        "--eval.duration",
+        "0.3",
+        "--animation.format",
+        "gif",
+        "--animation.fps",
+        "20",
+        "--animation.panel_height",
+        "32",
+        "--out",
+        str(tmp_path),
+        "--progress",
+        "false",
+    ]
     assert fly_main(argv) == 0
     assert {p.name for p in tmp_path.iterdir()} == {"pd.gif", "config.yaml", "run.json", ".hebbvision.lock"}
     assert str(tmp_path / "pd.gif") in capsys.readouterr().out

@@ -188,9 +188,22 @@ def test_pd_law_through_the_env_reproduces_the_eval_closed_loop(world):
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     out = tmp_path_factory.mktemp("boot")
-    cmd = [sys.executable, "train.py", "--config", str(SMOKE), "--bootstrap.force_worlds", "main",
-           "--bootstrap.log_every", "100", "--bootstrap.checkpoint_every", "100", "--out", str(out),
-           "--progress", "false"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "train.py",
+        "--config",
+        str(SMOKE),
+        "--bootstrap.force_worlds",
+        "main",
+        "--bootstrap.log_every",
+        "100",
+        "--bootstrap.checkpoint_every",
+        "100",
+        "--out",
+        str(out),
+        "--progress",
+        "false",
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -50,8 +50,12 @@ def test_wilson_interval_matches_published_and_scipy_values():
     """Newcombe (1998), Table I, Wilson score method without continuity correction; and scipy's."""
     from scipy.stats import binomtest
 
-    published = {(81, 263): (0.2553, 0.3662), (15, 148): (0.0624, 0.1605), (0, 20): (0.0, 0.1611),
-                 (1, 29): (0.0061, 0.1718)}  # fmt: skip
+    published = {
+        (81, 263): (0.2553, 0.3662),
+        (15, 148): (0.0624, 0.1605),
+        (0, 20): (0.0, 0.1611),
+        (1, 29): (0.0061, 0.1718),
+    }
     for (k, n), (lo, hi) in published.items():
         low, high = wilson_interval(k, n)
         assert abs(low - lo) < 6e-5 and abs(high - hi) < 6e-5, (k, n, low, high)

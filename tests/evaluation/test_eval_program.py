@@ -71,8 +71,19 @@ def checkpoints(tmp_path_factory):
     base = tmp_path_factory.mktemp("boot")
     procs = {}
     for name, extra in (("plain", []), ("permuted", ["--eye.permute_seed", "3"])):
-        cmd, kw = command(["train.py", "--config", str(SMOKE), *extra, *FAST_TRAIN, "--out", str(base / name),
-                           "--progress", "false"])  # fmt: skip
+        cmd, kw = command(
+            [
+                "train.py",
+                "--config",
+                str(SMOKE),
+                *extra,
+                *FAST_TRAIN,
+                "--out",
+                str(base / name),
+                "--progress",
+                "false",
+            ]
+        )
         pipes = {"stdout": subprocess.DEVNULL, "stderr": subprocess.PIPE}
         procs[name] = subprocess.Popen(cmd, text=True, **pipes, **kw)
     for proc in procs.values():
@@ -85,8 +96,19 @@ def checkpoints(tmp_path_factory):
 def cli_run(checkpoints, tmp_path_factory):
     """The CLI end to end on smoke, with a checkpoint and no --config (its stored config is the base)."""
     out = tmp_path_factory.mktemp("ev") / "one"
-    proc = run(["eval.py", "--checkpoint", str(checkpoints["plain"]), "--sim.batch_size", "8",
-                "--out", str(out), "--progress", "false"])  # fmt: skip
+    proc = run(
+        [
+            "eval.py",
+            "--checkpoint",
+            str(checkpoints["plain"]),
+            "--sim.batch_size",
+            "8",
+            "--out",
+            str(out),
+            "--progress",
+            "false",
+        ]
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out, proc
 
@@ -151,9 +173,13 @@ def test_work_items_round_trip_through_their_files(tmp_path):
 
     y = np.zeros((3, 5), np.float32)
     flight = FlightRecord(np.arange(3.0), np.eye(3)[None].repeat(3, 0), np.ones((3, 3)), y)
-    item = {"success": torch.tensor([True, False]), "final_rot": torch.tensor([0.5, float("inf")]),
-            "seconds": 1.25, "agent_steps": 7,
-            "example": {"t": np.arange(4.0), "flight": flight}}  # fmt: skip
+    item = {
+        "success": torch.tensor([True, False]),
+        "final_rot": torch.tensor([0.5, float("inf")]),
+        "seconds": 1.25,
+        "agent_steps": 7,
+        "example": {"t": np.arange(4.0), "flight": flight},
+    }
     store = ItemStore(tmp_path, {"config": "x"}, resume=False)
     store.save("k_p 2", "hebbian ab12", 3, item)
     assert store.load("k_p 2", "hebbian ab12", 3) is None  # a fresh evaluation reads nothing back
@@ -179,8 +205,10 @@ def test_an_item_of_another_code_version_is_counted_apart(tmp_path, monkeypatch)
     monkeypatch.setattr(items, "code_version", lambda: "0.0.9+gabc")
     store.save("eval", "pd known", 1, {"seconds": 2.0})
     path = tmp_path / "items" / "eval-pd-b0002.npz"  # as an earlier version wrote it: no code record
-    np.savez(path, **{k: v for k, v in np.load(tmp_path / "items" / "eval-pd-b0000.npz").items()
-                      if k != "__code__"})  # fmt: skip
+    np.savez(
+        path,
+        **{k: v for k, v in np.load(tmp_path / "items" / "eval-pd-b0000.npz").items() if k != "__code__"},
+    )
     back = items.ItemStore(tmp_path, {"config": "x"}, resume=True)
     assert [back.load("eval", "pd known", j)["seconds"] for j in (0, 1, 2)] == [1.0, 2.0, 1.0]
     assert back.by_code == {code_version(): 1, "0.0.9+gabc": 1, "unrecorded": 1}
@@ -192,8 +220,16 @@ def test_an_interrupted_evaluation_resumes_to_the_same_summary(cli_run, checkpoi
     resume is the only one flown."""
     out_one, _ = cli_run
     out = tmp_path / "interrupted"
-    argv = ["--checkpoint", str(checkpoints["plain"]), "--sim.batch_size", "8", "--out", str(out),
-            "--progress", "false"]  # fmt: skip
+    argv = [
+        "--checkpoint",
+        str(checkpoints["plain"]),
+        "--sim.batch_size",
+        "8",
+        "--out",
+        str(out),
+        "--progress",
+        "false",
+    ]
     flown, real = [], evaluate_program.run_item
 
     def interrupted_after_three(*args, **kw):
@@ -268,9 +304,24 @@ def test_torchrun_two_processes_match_one(cli_run, checkpoints):
     numbers of one process."""
     out_one, _ = cli_run
     out = out_one.parent / "two"
-    proc = run(["-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "eval.py",
-                "--checkpoint", str(checkpoints["plain"]), "--sim.batch_size", "8", "--out", str(out),
-                "--progress", "false"])  # fmt: skip
+    proc = run(
+        [
+            "-m",
+            "torch.distributed.run",
+            "--standalone",
+            "--nproc_per_node",
+            "2",
+            "eval.py",
+            "--checkpoint",
+            str(checkpoints["plain"]),
+            "--sim.batch_size",
+            "8",
+            "--out",
+            str(out),
+            "--progress",
+            "false",
+        ]
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     one = json.loads((out_one / "summary.json").read_text())
     two = json.loads((out / "summary.json").read_text())
@@ -304,9 +355,24 @@ def _mesh_file(path, with_box: bool):
 def test_a_mesh_file_is_evaluated_and_a_goal_inside_an_object_is_refused(tmp_path):
     """Any mesh: the goal is its bounding-box centre unless eval.goal_position says otherwise; a goal
     inside (or touching) an object is refused with the option to fix it."""
-    common = ["--world.name", "mesh", "--eval.controllers", "[pd, none]", "--eval.trials", "2",
-              "--eval.rot_levels_deg", "[10.0]", "--eval.trans_levels_m", "[0.5]", "--eval.joint_levels",
-              "[]", "--eval.duration", "0.3", "--eval.settle_window", "0.1"]  # fmt: skip
+    common = [
+        "--world.name",
+        "mesh",
+        "--eval.controllers",
+        "[pd, none]",
+        "--eval.trials",
+        "2",
+        "--eval.rot_levels_deg",
+        "[10.0]",
+        "--eval.trans_levels_m",
+        "[0.5]",
+        "--eval.joint_levels",
+        "[]",
+        "--eval.duration",
+        "0.3",
+        "--eval.settle_window",
+        "0.1",
+    ]
     boxed = _mesh_file(tmp_path / "boxed.ply", with_box=True)
     # the default goal, the bounding-box centre, is inside the box
     with pytest.raises(EvalSetupError, match=r"the goal .* of world 'boxed' .*eval\.goal_position"):

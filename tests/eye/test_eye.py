@@ -168,8 +168,10 @@ def test_permuted_eye_keeps_the_set_and_permutes_operators(ico3):
     assert torch.equal(p.directions, ico3.directions[perm])
     assert torch.equal(p.solid_angles, ico3.solid_angles[perm])
     assert torch.equal(p.acceptance_fwhm, ico3.acceptance_fwhm[perm])
-    for new, old in ((p.gradient_operator(), ico3.gradient_operator()),
-                     (p.rotation_operator(), ico3.rotation_operator())):
+    for new, old in (
+        (p.gradient_operator(), ico3.gradient_operator()),
+        (p.rotation_operator(), ico3.rotation_operator()),
+    ):
         expected = old.to_dense()[:, perm][:, :, perm]  # P ∇ Pᵀ
         assert torch.allclose(new.to_dense(), expected, atol=1e-12)
     twice = p.permuted(seed=3)

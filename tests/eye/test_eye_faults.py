@@ -135,9 +135,20 @@ def test_configured_eye_applies_faults_then_permutation():
 
 
 def _sim(overrides, lighting=None):
-    cfg = load_config(config_path("smoke"), ["--eye.name", "icosphere", "--eye.subdivisions", "2",
-                                              "--optics.filter", "none", "--optics.quantize", "false",
-                                              *overrides])  # fmt: skip
+    cfg = load_config(
+        config_path("smoke"),
+        [
+            "--eye.name",
+            "icosphere",
+            "--eye.subdivisions",
+            "2",
+            "--optics.filter",
+            "none",
+            "--optics.quantize",
+            "false",
+            *overrides,
+        ],
+    )
     return Simulator(cfg, world=sphere_world(subdivisions=4), lighting=lighting)
 
 
@@ -198,19 +209,30 @@ def _summary(faults, bits: dict[str, str], gain=1.0, adaptation="none"):
     index = [-1] + [0] * (len(next(iter(bits.values()))) - 1)
     errors = {"median_final_rot_err_deg": 0.5, "median_final_trans_err_m": 0.02}
     controllers = {k: {"runs": {"success": v}, **errors} for k, v in bits.items()}
-    config = {"eval": {"duration": 1.0, "controllers": list(bits), "light_gain": gain}, "run": {"seed": 0},
-              "world": {"name": "forest"}, "dynamics": {"dt": 0.01}}  # fmt: skip
-    return {"controllers": controllers, "runs": {"level_index": index}, "config": config,
-            "eye": {"faults": faults}, "lighting": {"gain": gain, "adaptation": adaptation}}  # fmt: skip
+    config = {
+        "eval": {"duration": 1.0, "controllers": list(bits), "light_gain": gain},
+        "run": {"seed": 0},
+        "world": {"name": "forest"},
+        "dynamics": {"dt": 0.01},
+    }
+    return {
+        "controllers": controllers,
+        "runs": {"level_index": index},
+        "config": config,
+        "eye": {"faults": faults},
+        "lighting": {"gain": gain, "adaptation": adaptation},
+    }
 
 
 def test_the_fault_tables_compare_each_law_with_itself_on_the_perfect_eye_run_by_run():
     ones, tens = "0" + "1" * 20, "0" + "1" * 10 + "0" * 10
-    arms = arms_from_summaries({
-        "eval-perfect": _summary([], {"hebbian": ones, "pd": ones}),
-        "eval-dead10": _summary([["dead", 0.1, 1]], {"hebbian": ones, "pd": tens, "pd@true": ones}),
-        "eval-light2": _summary([], {"hebbian": tens, "pd": ones}, gain=2.0),
-    })  # fmt: skip
+    arms = arms_from_summaries(
+        {
+            "eval-perfect": _summary([], {"hebbian": ones, "pd": ones}),
+            "eval-dead10": _summary([["dead", 0.1, 1]], {"hebbian": ones, "pd": tens, "pd@true": ones}),
+            "eval-light2": _summary([], {"hebbian": tens, "pd": ones}, gain=2.0),
+        }
+    )
     rows = {(r["fault"], r["controller"]): r for r in fault_rows(arms)}
     assert rows[("dead", "hebbian")]["delta"] == 0 and rows[("dead", "hebbian")]["p_vs_perfect"] == 1
     pd = rows[("dead", "pd")]

@@ -93,7 +93,7 @@ def test_lognormal_impulse_response_peaks_at_20ms_and_matches_h():
     response = np.asarray(response)
     assert abs(np.argmax(response) * dt - peak) <= dt
     t = np.arange(1, 150) * dt
-    h = np.exp(-np.log(t / peak) ** 2 / (2 * sigma**2))
+    h = np.exp(-(np.log(t / peak) ** 2) / (2 * sigma**2))
     h = h / (h.sum() * dt)
     assert np.allclose(response[1:] / dt, h, atol=0.01 * h.max())  # bin integrals ≈ h(t)·dt
 

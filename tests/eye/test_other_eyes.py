@@ -42,9 +42,24 @@ def irregular(tmp_path_factory):
 def trained(irregular, tmp_path_factory):
     out = tmp_path_factory.mktemp("boot") / "irregular"
     eye = ["--eye.name", "compoundray", "--eye.path", str(irregular), "--eye.faults", DEAD]
-    proc = run(["train.py", "--config", str(SMOKE), *eye, "--bootstrap.log_every", "100",
-                "--bootstrap.checkpoint_every", "100", "--bootstrap.force_worlds", "main",
-                "--progress", "false", "--out", str(out)])  # fmt: skip
+    proc = run(
+        [
+            "train.py",
+            "--config",
+            str(SMOKE),
+            *eye,
+            "--bootstrap.log_every",
+            "100",
+            "--bootstrap.checkpoint_every",
+            "100",
+            "--bootstrap.force_worlds",
+            "main",
+            "--progress",
+            "false",
+            "--out",
+            str(out),
+        ]
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out / "checkpoint.safetensors", eye
 
@@ -52,8 +67,21 @@ def trained(irregular, tmp_path_factory):
 def test_an_irregular_compoundray_eye_bootstraps_and_evaluates_through_the_clis(trained, tmp_path):
     checkpoint, _ = trained
     out = tmp_path / "eval"
-    proc = run(["eval.py", "--checkpoint", str(checkpoint), "--eval.controllers", "[checkpoint, pd, pd@true]",
-                "--sim.batch_size", "13", "--progress", "false", "--out", str(out)])  # fmt: skip
+    proc = run(
+        [
+            "eval.py",
+            "--checkpoint",
+            str(checkpoint),
+            "--eval.controllers",
+            "[checkpoint, pd, pd@true]",
+            "--sim.batch_size",
+            "13",
+            "--progress",
+            "false",
+            "--out",
+            str(out),
+        ]
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["eye"]["n"] == 240 and summary["eye"]["faults"] == [["dead", 0.1, 1]]

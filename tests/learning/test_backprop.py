@@ -55,16 +55,25 @@ def test_forward_model_least_squares_is_the_normalized_hebbian_estimate():
     M (P + ridge <var> I)^-1 / sigma, Algorithm 1's estimate with P^-1 normalization: the raw tensors
     agree in direction and (after the 1/sigma) in size, and so do the calibrated A."""
     cfg = small_config(
-        "--eye.subdivisions", "0",  # 12 ommatidia: 36 features per output, so 4,096 episodes pin C down
-        "--bootstrap.episodes", "4096",
-        "--bootstrap.force_episodes", "0",
-        "--sim.batch_size", "512",
-        "--bootstrap.calibration_samples", "512",
-        "--backprop.recipe", "model",
-        "--bootstrap.normalization", "inverse-covariance",  # what the model's least squares equals
-        "--bootstrap.locality", "null",
-        "--bootstrap.motion_saturation", "null",  # Algorithm 1's estimate as written, calibrated alike
-    )  # fmt: skip
+        "--eye.subdivisions",
+        "0",  # 12 ommatidia: 36 features per output, so 4,096 episodes pin C down
+        "--bootstrap.episodes",
+        "4096",
+        "--bootstrap.force_episodes",
+        "0",
+        "--sim.batch_size",
+        "512",
+        "--bootstrap.calibration_samples",
+        "512",
+        "--backprop.recipe",
+        "model",
+        "--bootstrap.normalization",
+        "inverse-covariance",  # what the model's least squares equals
+        "--bootstrap.locality",
+        "null",
+        "--bootstrap.motion_saturation",
+        "null",  # Algorithm 1's estimate as written, calibrated alike
+    )
     sim = Simulator(cfg)
     boot = Bootstrapper(cfg, sim)
     model = ForwardModelRegression(cfg, sim, flights=boot)
@@ -103,15 +112,23 @@ def test_forward_model_least_squares_is_the_normalized_hebbian_estimate():
 
 def test_policy_regression_lowers_its_loss_and_learns_the_known_geometry_law():
     cfg = small_config(
-        "--eye.subdivisions", "2",
-        "--bootstrap.episodes", "256",
-        "--bootstrap.force_episodes", "256",
-        "--sim.batch_size", "128",
-        "--bootstrap.duration", "0.1",
-        "--backprop.val_episodes", "64",
-        "--backprop.steps_per_batch", "16",
-        "--backprop.minibatch", "256",
-    )  # fmt: skip
+        "--eye.subdivisions",
+        "2",
+        "--bootstrap.episodes",
+        "256",
+        "--bootstrap.force_episodes",
+        "256",
+        "--sim.batch_size",
+        "128",
+        "--bootstrap.duration",
+        "0.1",
+        "--backprop.val_episodes",
+        "64",
+        "--backprop.steps_per_batch",
+        "16",
+        "--backprop.minibatch",
+        "256",
+    )
     sim = Simulator(cfg)
     learner = PolicyRegression(cfg, sim)
     heldout = HeldOut.sample(sim, 64, cfg.run.seed)
@@ -138,14 +155,21 @@ def test_policy_regression_lowers_its_loss_and_learns_the_known_geometry_law():
 
 def test_checkpoint_loads_as_the_trained_module_and_resume_is_exact(tmp_path):
     cfg = small_config(
-        "--eye.subdivisions", "1",
-        "--bootstrap.episodes", "32",
-        "--bootstrap.force_episodes", "32",
-        "--sim.batch_size", "16",
-        "--backprop.steps_per_batch", "3",
-        "--backprop.minibatch", "32",
-        "--control.precision", "float32",  # the trained module's own dtype: the round trip must be exact
-    )  # fmt: skip
+        "--eye.subdivisions",
+        "1",
+        "--bootstrap.episodes",
+        "32",
+        "--bootstrap.force_episodes",
+        "32",
+        "--sim.batch_size",
+        "16",
+        "--backprop.steps_per_batch",
+        "3",
+        "--backprop.minibatch",
+        "32",
+        "--control.precision",
+        "float32",  # the trained module's own dtype: the round trip must be exact
+    )
     sim = Simulator(cfg)
     for recipe in ("policy", "model"):
         optimizer = "adam" if recipe == "policy" else "sgd"  # both optimizers' states must resume
@@ -189,18 +213,29 @@ def test_checkpoint_loads_as_the_trained_module_and_resume_is_exact(tmp_path):
 def test_train_program_runs_backprop_end_to_end(tmp_path):
     out = tmp_path / "run"
     args = [
-        "--config", config_path("smoke"),
-        "--out", str(out),
-        "--progress", "false",
-        "--bootstrap.method", "backprop",
-        "--backprop.recipe", "model",
-        "--eye.name", "icosphere",
-        "--bootstrap.episodes", "16",
-        "--bootstrap.force_episodes", "16",
-        "--backprop.val_episodes", "8",
-        "--backprop.steps_per_batch", "2",
-        "--bootstrap.log_every", "1",
-    ]  # fmt: skip
+        "--config",
+        config_path("smoke"),
+        "--out",
+        str(out),
+        "--progress",
+        "false",
+        "--bootstrap.method",
+        "backprop",
+        "--backprop.recipe",
+        "model",
+        "--eye.name",
+        "icosphere",
+        "--bootstrap.episodes",
+        "16",
+        "--bootstrap.force_episodes",
+        "16",
+        "--backprop.val_episodes",
+        "8",
+        "--backprop.steps_per_batch",
+        "2",
+        "--bootstrap.log_every",
+        "1",
+    ]
     proc = subprocess.run(
         [sys.executable, "train.py", *args], cwd=ROOT, capture_output=True, text=True, timeout=600
     )
@@ -231,14 +266,21 @@ def test_ctrl_c_keeps_a_usable_checkpoint_and_resume_finishes(tmp_path, monkeypa
     from hebbvision.programs.train import train
 
     cfg = small_config(
-        "--eye.subdivisions", "1",
-        "--bootstrap.method", "backprop",
-        "--bootstrap.episodes", "32",
-        "--bootstrap.force_episodes", "16",
-        "--sim.batch_size", "16",
-        "--backprop.val_episodes", "8",
-        "--bootstrap.heldout_states", "8",
-    )  # fmt: skip
+        "--eye.subdivisions",
+        "1",
+        "--bootstrap.method",
+        "backprop",
+        "--bootstrap.episodes",
+        "32",
+        "--bootstrap.force_episodes",
+        "16",
+        "--sim.batch_size",
+        "16",
+        "--backprop.val_episodes",
+        "8",
+        "--bootstrap.heldout_states",
+        "8",
+    )
     original = PolicyRegression.learn
 
     def interrupted(self, j, samples):
@@ -265,15 +307,24 @@ def test_learning_curve_comparison_writes_json_png_and_tensorboard(tmp_path):
     from hebbvision.programs.compare import METHODS
 
     args = [
-        "--config", config_path("smoke"), *SMALL,
-        "--eye.subdivisions", "1",
-        "--bootstrap.heldout_states", "8",
-        "--budgets", "[16, 32]",
-        "--runs", "2",
-        "--duration", "0.3",
-        "--out", str(tmp_path),
-        "--progress", "false",
-    ]  # fmt: skip
+        "--config",
+        config_path("smoke"),
+        *SMALL,
+        "--eye.subdivisions",
+        "1",
+        "--bootstrap.heldout_states",
+        "8",
+        "--budgets",
+        "[16, 32]",
+        "--runs",
+        "2",
+        "--duration",
+        "0.3",
+        "--out",
+        str(tmp_path),
+        "--progress",
+        "false",
+    ]
     assert main(args) == 0
     result = json.loads((tmp_path / "compare.json").read_text())
     assert set(result["methods"]) == set(METHODS)

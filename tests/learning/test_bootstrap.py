@@ -186,10 +186,23 @@ def test_train_and_eval_programs_keep_the_smoke_numbers(smoke_run, tmp_path):
         load_controller(out / "checkpoint.safetensors", eye=get_eye("icosphere", subdivisions=2))
     load_controller(out / "checkpoint.safetensors", eye=get_eye("buchner71"))
     evaluation = subprocess.run(
-        [sys.executable, "eval.py", "--checkpoint", str(out / "checkpoint.safetensors"), "--config",
-         config_path("smoke"), "--out", str(tmp_path / "eval"), "--progress", "false"],
-        cwd=ROOT, capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "eval.py",
+            "--checkpoint",
+            str(out / "checkpoint.safetensors"),
+            "--config",
+            config_path("smoke"),
+            "--out",
+            str(tmp_path / "eval"),
+            "--progress",
+            "false",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert evaluation.returncode == 0, evaluation.stderr[-3000:]
     # the key numbers (tests/smoke_numbers.py): those a CPU's arithmetic cannot move pinned, with
     # tolerances of several times their spread across arithmetic back ends and CPUs; the rest sane

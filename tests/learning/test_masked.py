@@ -16,7 +16,7 @@ from hebbvision.learning.masked import (
     calibration_capacity,
     mask_from_images,
     masked_correlation,
-    masked_second_moment,  # fmt: skip
+    masked_second_moment,
     statistics_mode,
 )
 from hebbvision.learning.pair_kernel import pair_sums
@@ -25,8 +25,16 @@ from hebbvision.runs.checkpoint import CheckpointError, load_checkpoint, load_co
 from hebbvision.runs.tensorboard import receptive_field_images
 from hebbvision.sim.simulator import Simulator
 
-TINY = ["--bootstrap.episodes", "32", "--bootstrap.force_episodes", "32", "--sim.batch_size", "16",
-        "--bootstrap.force_worlds", "main"]  # fmt: skip
+TINY = [
+    "--bootstrap.episodes",
+    "32",
+    "--bootstrap.force_episodes",
+    "32",
+    "--sim.batch_size",
+    "16",
+    "--bootstrap.force_worlds",
+    "main",
+]
 
 
 def smooth_images(s: int, n: int, seed: int) -> torch.Tensor:
@@ -56,8 +64,9 @@ def test_masked_sums_are_the_dense_sums_on_the_masked_entries():
         acc.update(y[:40], yd[:40], torque=tau[:40], weight=0.01)
         acc.update(y[40:], yd[40:], torque=tau[40:], force=f[40:], weight=0.01)
     r, c = masked.rows, masked.cols
-    assert torch.equal(locality_mask(torch.cov(y[:40].double().T, correction=0), 5).nonzero().T,
-                       torch.stack([r, c]))  # fmt: skip  (the first batch's images learned the mask)
+    assert torch.equal(
+        locality_mask(torch.cov(y[:40].double().T, correction=0), 5).nonzero().T, torch.stack([r, c])
+    )  # (the first batch's images learned the mask)
     for centered in (True, False):
         torch.testing.assert_close(masked.M(centered), dense.M(centered)[r, :, c], rtol=1e-9, atol=1e-14)
         torch.testing.assert_close(masked.N(centered), dense.N(centered)[r, :, c], rtol=1e-9, atol=1e-14)
@@ -90,8 +99,10 @@ def test_statistics_mode_resolves_auto_and_refuses_what_masked_sums_cannot_serve
     assert statistics_mode(b, 1398) == "dense" and statistics_mode(b, 8600) == "masked"
     dense = load_config("configs/forest.yaml", ["--bootstrap.locality", "null"]).bootstrap
     assert statistics_mode(dense, 30000) == "dense"
-    for args, message in ((["--bootstrap.normalization", "covariance"], "normalization none"),
-                          (["--bootstrap.locality", "null"], "locality")):  # fmt: skip
+    for args, message in (
+        (["--bootstrap.normalization", "covariance"], "normalization none"),
+        (["--bootstrap.locality", "null"], "locality"),
+    ):
         b = load_config("configs/forest.yaml", ["--bootstrap.statistics", "masked", *args]).bootstrap
         with pytest.raises(ConfigError, match=message):
             statistics_mode(b, 1398)
@@ -127,8 +138,9 @@ def test_permuted_eye_learns_the_permuted_mask_and_law(masked_run):
     for key in ("A", "B"):
         mine = tp[key].coalesce()
         u, k, v = mine.indices()
-        moved = torch.sparse_coo_tensor(torch.stack([perm[u], k, perm[v]]), mine.values(), mine.shape,
-                                        check_invariants=True)
+        moved = torch.sparse_coo_tensor(
+            torch.stack([perm[u], k, perm[v]]), mine.values(), mine.shape, check_invariants=True
+        )
         ref = t[key].coalesce()
         moved = moved.coalesce()
         assert torch.equal(moved.indices(), ref.indices())
@@ -181,8 +193,9 @@ def test_masked_checkpoint_stores_entries_loads_and_resumes(masked_run, tmp_path
 
 
 def test_sparse_law_entries_round_trip_and_bad_ones_are_refused():
-    t = torch.sparse_coo_tensor(torch.tensor([[0, 2], [1, 0], [2, 1]]), torch.tensor([1.5, -2.0]), (3, 3, 3),
-                                check_invariants=True)
+    t = torch.sparse_coo_tensor(
+        torch.tensor([[0, 2], [1, 0], [2, 1]]), torch.tensor([1.5, -2.0]), (3, 3, 3), check_invariants=True
+    )
     entries = law_entries("A", t)
     assert set(entries) == {"A.indices", "A.values"} and entries["A.indices"].dtype == torch.int32
     assert torch.equal(law_from_entries(entries, "A", 3).to_dense(), t.to_dense())

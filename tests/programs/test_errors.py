@@ -40,8 +40,11 @@ def refused(capsys, tmp_path, name: str, args: list[str], *needles: str) -> str:
     out = tmp_path / "earlier"
     out.mkdir(exist_ok=True)
     program = {"train": "hebbvision-train", "eval": "hebbvision-eval", "view": "hebbvision-view"}[name]
-    for file, text in (("run.json", f'{{"program": "{program}"}}'), ("config.yaml", "sim: {}\n"),
-                       ("summary.json", '{"earlier": true}')):  # fmt: skip
+    for file, text in (
+        ("run.json", f'{{"program": "{program}"}}'),
+        ("config.yaml", "sim: {}\n"),
+        ("summary.json", '{"earlier": true}'),
+    ):
         (out / file).write_text(text)
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.name != LOCK_FILE}
     quiet = [] if name == "view" else ["--progress", "false"]
@@ -200,9 +203,17 @@ TRAIN = [*SMALL, "--bootstrap.episodes", "16", "--bootstrap.force_episodes", "16
 def checkpoint(path: Path, **changes) -> str:
     """A checkpoint as hebbvision-train writes one (of TRAIN's config), its metadata changed as given
     (None: the entry removed)."""
-    meta = {"kind": "hebbian", "law": "bootstrapped", "n": 42, "eye_name": "icosphere1",
-            "eye_identity": "0" * 64, "config": config_yaml(load_config(SMOKE, TRAIN[2:])), "next_batch": 4,
-            "episodes": 32, "seconds": 1.0}  # fmt: skip
+    meta = {
+        "kind": "hebbian",
+        "law": "bootstrapped",
+        "n": 42,
+        "eye_name": "icosphere1",
+        "eye_identity": "0" * 64,
+        "config": config_yaml(load_config(SMOKE, TRAIN[2:])),
+        "next_batch": 4,
+        "episodes": 32,
+        "seconds": 1.0,
+    }
     meta = {k: v for k, v in {**meta, **changes}.items() if v is not None}
     save_checkpoint(path, {"A": torch.zeros(42, 3, 42), "B": torch.zeros(42, 3, 42)}, meta)
     return str(path)

@@ -40,8 +40,20 @@ def test_native_hits_equal_embreex_on_the_same_rays(world, poses, robust):
     ref = build_scene(world.vertices, world.faces, robust=robust).run(origins, dirs, output=1)
     scene, scratch = NativeScene(world.vertices, world.faces, robust=robust), views.Scratch()
     hits, native_dirs = scratch.hits(n)
-    views._cast_bodies(scene.intersect1, scene.handle, scratch.rayhit, poses, 0, len(poses), body,
-                       hits["primID"], hits["tfar"], hits["u"], hits["v"], native_dirs)  # fmt: skip
+    views._cast_bodies(
+        scene.intersect1,
+        scene.handle,
+        scratch.rayhit,
+        poses,
+        0,
+        len(poses),
+        body,
+        hits["primID"],
+        hits["tfar"],
+        hits["u"],
+        hits["v"],
+        native_dirs,
+    )
     hit = ref["primID"] >= 0
     assert 0.2 < hit.mean() < 0.95  # both hits and sky, or the test proves little
     np.testing.assert_array_equal(native_dirs, dirs)

@@ -43,8 +43,18 @@ def scene() -> tuple[np.ndarray, np.ndarray]:
 def rays() -> tuple[torch.Tensor, torch.Tensor]:
     """(R, 3), (R, 3) float32: 8 origins in free space × 1000 random unit directions (about half miss)."""
     g = torch.Generator().manual_seed(0)
-    centres = torch.tensor([[0.0, -2.5, 1.0], [1.8, 0.0, 0.5], [-1.0, 2.0, 2.5], [0.0, 0.0, 4.0],
-                            [5.0, -1.0, 0.3], [-4.5, -1.0, 1.2], [1.0, 3.5, 0.8], [-6.0, 6.0, 6.0]])
+    centres = torch.tensor(
+        [
+            [0.0, -2.5, 1.0],
+            [1.8, 0.0, 0.5],
+            [-1.0, 2.0, 2.5],
+            [0.0, 0.0, 4.0],
+            [5.0, -1.0, 0.3],
+            [-4.5, -1.0, 1.2],
+            [1.0, 3.5, 0.8],
+            [-6.0, 6.0, 6.0],
+        ]
+    )
     origins = centres.repeat_interleave(1000, dim=0)
     directions = torch.randn(len(origins), 3, generator=g)
     return origins, directions / directions.norm(dim=1, keepdim=True)

@@ -71,8 +71,9 @@ def test_renderer_matches_a_per_ray_loop_on_trimesh(shader):
     gen = torch.Generator().manual_seed(3)
     r = random_rotations(2, gen, torch.float64)
     p = torch.as_tensor(world.goal_position, dtype=torch.float64).expand(2, 3)
-    with make_renderer(world, eye, subrays=3, backend="embree", dtype=torch.float64, mipmap=False,
-                       shader=shader) as rend:
+    with make_renderer(
+        world, eye, subrays=3, backend="embree", dtype=torch.float64, mipmap=False, shader=shader
+    ) as rend:
         view = rend.render(r, p)
     rays, weights = acceptance_subrays(eye, 3, 0)
     ref = make_raycaster("trimesh", world.vertices, world.faces)
@@ -139,16 +140,25 @@ def test_fast_log2_is_the_same_in_the_kernel_and_in_torch():
 
 @pytest.mark.parametrize("footprints", ["mip", "mip-spread", "level0"])
 def test_kernel_shade_hits_matches_the_torch_shader(world, footprints):
-    """"mip-spread": footprints from far below a texel to far above a texture, so that hits land on every
+    """ "mip-spread": footprints from far below a texel to far above a texture, so that hits land on every
     level and many on the 1x1 top, which the kernel takes without a lookup (the torch shader does one)."""
     hits, dirs = random_hits(world, 5000)
     gen = torch.Generator().manual_seed(1)
-    footprint = {"mip": torch.full((5000,), 0.02), "level0": None,
-                 "mip-spread": torch.exp(torch.empty(5000).uniform_(-10, 3, generator=gen))}[footprints]
+    footprint = {
+        "mip": torch.full((5000,), 0.02),
+        "level0": None,
+        "mip-spread": torch.exp(torch.empty(5000).uniform_(-10, 3, generator=gen)),
+    }[footprints]
     mipmap = footprint is not None
     shader = LuminanceShader(world)
     ref = shader(hits, dirs if mipmap else None, footprint).numpy()
     fp = footprint.numpy() if mipmap else None
-    out = shade_hits(shader.tables(), hits.face.numpy(), hits.bary.numpy(), hits.t.numpy(),
-                     dirs.numpy() if mipmap else None, fp)
+    out = shade_hits(
+        shader.tables(),
+        hits.face.numpy(),
+        hits.bary.numpy(),
+        hits.t.numpy(),
+        dirs.numpy() if mipmap else None,
+        fp,
+    )
     np.testing.assert_allclose(out, ref, rtol=0, atol=5e-5)

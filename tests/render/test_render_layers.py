@@ -29,4 +29,3 @@ def test_casters_and_pool_import_no_view_or_shading_code(module):
 
 def test_pool_knows_no_caster():
     assert imported_render_modules(RENDER / "pool.py") == set()
-

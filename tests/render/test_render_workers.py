@@ -83,8 +83,9 @@ def test_without_nearness(world, eye, poses, backend):
 def test_worker_death_raises_then_recovers(world, eye, poses):
     if world.name != "forest":
         pytest.skip("one world is enough")
-    with make_renderer(world, eye, subrays=1, backend="embree-mp", num_workers=2, min_parallel_rays=0,
-                       timeout=20.0) as rend:
+    with make_renderer(
+        world, eye, subrays=1, backend="embree-mp", num_workers=2, min_parallel_rays=0, timeout=20.0
+    ) as rend:
         expected = rend.render(*poses)
         victim = multiprocessing.active_children()[0]
         victim.kill()
@@ -98,8 +99,12 @@ def test_worker_death_raises_then_recovers(world, eye, poses):
 
 def test_factory_picks_the_renderer():
     world, eye = get_world("house"), get_eye("icosphere", subdivisions=1)
-    cases = [("embree", "auto", FusedEyeRenderer), ("embree-mp", "fused", FusedEyeRenderer),
-             ("embree", "torch", EyeRenderer), ("torch-bruteforce", "auto", EyeRenderer)]
+    cases = [
+        ("embree", "auto", FusedEyeRenderer),
+        ("embree-mp", "fused", FusedEyeRenderer),
+        ("embree", "torch", EyeRenderer),
+        ("torch-bruteforce", "auto", EyeRenderer),
+    ]
     for backend, shader, cls in cases:
         with make_renderer(world, eye, backend=backend, shader=shader) as rend:
             assert type(rend) is cls, (backend, shader)

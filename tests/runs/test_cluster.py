@@ -31,7 +31,7 @@ from hebbvision.util.interrupts import Stopped, deferred_interrupts
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = str(ROOT / "configs" / "smoke.yaml")
 TINY = ["--config", SMOKE, "--eye.name", "icosphere", "--eye.subdivisions", "1", "--bootstrap.episodes", "16",
-        "--bootstrap.force_episodes", "16", "--sim.batch_size", "8", "--progress", "false"]  # fmt: skip
+        "--bootstrap.force_episodes", "16", "--sim.batch_size", "8", "--progress", "false"]
 
 STOPPED_CHILD = """
 import sys, time
@@ -162,7 +162,7 @@ def test_a_full_disk_before_a_checkpoint_is_one_line_and_frees_the_directory(tmp
     fill_disk_at(monkeypatch, 1, name)
     assert train_main([*TINY, "--bootstrap.checkpoint_every", "1", "--out", str(out)]) == 1
     one_line_error(capsys.readouterr().err, f"{out / name}: cannot be written (No space left on device): "
-                   "free space", "run the same command again")  # fmt: skip
+                   "free space", "run the same command again")
     assert list(tmp_path.iterdir()) == []  # nothing to keep: the same command may simply run again
 
 
@@ -172,11 +172,11 @@ def test_a_full_disk_at_a_later_checkpoint_keeps_the_last_one_and_resumes(tmp_pa
     assert train_main([*TINY, "--bootstrap.checkpoint_every", "1", "--out", str(out)]) == 1
     err = capsys.readouterr().err
     one_line_error(err, f"{out / 'checkpoint.safetensors'}: cannot be written (No space left on device)",
-                   "then resume with: hebbvision-train --config")  # fmt: skip
+                   "then resume with: hebbvision-train --config")
     _, meta = load_checkpoint(out / "checkpoint.safetensors")  # the first checkpoint, whole
     assert meta["next_batch"] == 1 and meta["episodes"] == 8
     assert sorted(p.name for p in out.iterdir()) == [LOCK_FILE, "checkpoint.safetensors", "config.yaml",
-                                                     "run.json", "tb"]  # fmt: skip
+                                                     "run.json", "tb"]
     monkeypatch.undo()  # space freed
     assert train_main(resume_argv(err)) == 0
     capsys.readouterr()
@@ -205,7 +205,7 @@ def test_a_full_disk_at_the_end_of_an_evaluation_keeps_its_work_items(tmp_path, 
     fill_disk_at(monkeypatch, 1, "summary.json")
     assert eval_main(args) == 1
     one_line_error(capsys.readouterr().err, f"{out / 'summary.json'}: cannot be written (No space left",
-                   f"then continue with the same command and --resume --out {out}")  # fmt: skip
+                   f"then continue with the same command and --resume --out {out}")
     monkeypatch.undo()  # space freed
     assert eval_main([*args, "--resume"]) == 0
     capsys.readouterr()
@@ -237,7 +237,7 @@ def test_resume_refuses_a_batch_counter_past_the_end_of_the_run(tmp_path, capsys
 def test_a_refused_run_leaves_the_lock_file_as_it_was(tmp_path, capsys):
     out = tmp_path / "run"
     assert train_main([*TINY, "--bootstrap.episodes", "8", "--bootstrap.force_episodes", "8", "--out",
-                       str(out)]) == 0  # fmt: skip
+                       str(out)]) == 0
     capsys.readouterr()
     before = (out / LOCK_FILE).read_text()
     assert eval_main([*TINY, "--eval.controllers", "[none]", "--out", str(out)]) == 2
@@ -273,7 +273,7 @@ def test_a_missing_optional_package_of_trimesh_is_named_with_its_install(tmp_pat
     monkeypatch.setattr(trimesh, "load", without_charset_normalizer)
     path = coloured_obj(tmp_path / "export.obj", b"x")
     with pytest.raises(WorldLoadError, match=r"needs the Python package 'charset_normalizer'.*pip install "
-                       r"charset-normalizer"):  # fmt: skip
+                       r"charset-normalizer"):
         load_world(path)
 
 

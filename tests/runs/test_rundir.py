@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[2]
 SMOKE = str(ROOT / "configs" / "smoke.yaml")
 TINY_VIEW = ["--config", SMOKE, "--eye.name", "icosphere", "--eye.subdivisions", "1"]
 TINY = [*TINY_VIEW, "--bootstrap.episodes", "16", "--bootstrap.force_episodes", "16", "--sim.batch_size", "8",
-        "--progress", "false"]  # fmt: skip
+        "--progress", "false"]
 TINY_EVAL = [*TINY, "--eval.controllers", "[none]", "--eval.trials", "1"]
 
 
@@ -48,7 +48,7 @@ def one_line_error(err: str, *needles: str) -> str:
 
 def program(script: str, args: list[str], **kw):
     return subprocess.Popen([sys.executable, script, *args], cwd=ROOT, text=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, **kw)  # fmt: skip
+                            stderr=subprocess.PIPE, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -370,7 +370,7 @@ def test_code_version_names_the_commit_only_of_a_checkout_that_tracks_the_packag
 
     def fake_git(tracked: bool, dirty: bool):
         answers = {"ls-files": "provenance.py" if tracked else None, "rev-parse": "0123456789ab",
-                   "status": " M hebbvision/eye/registry.py" if dirty else ""}  # fmt: skip
+                   "status": " M hebbvision/eye/registry.py" if dirty else ""}
         return lambda *args: answers[args[0]]
 
     commit = f"{__version__}+g0123456789ab"

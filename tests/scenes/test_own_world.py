@@ -62,8 +62,11 @@ def _room(path, textured: bool):
         n = 41
         x, y = np.meshgrid(np.linspace(-4.9, 4.9, n), np.linspace(-4.9, 4.9, n))
         vertices = np.column_stack([x.ravel(), y.ravel(), np.full(n * n, -1.98)])
-        cells = [(i * n + j, i * n + j + 1, (i + 1) * n + j, (i + 1) * n + j + 1)
-                 for i in range(n - 1) for j in range(n - 1)]  # fmt: skip
+        cells = [
+            (i * n + j, i * n + j + 1, (i + 1) * n + j, (i + 1) * n + j + 1)
+            for i in range(n - 1)
+            for j in range(n - 1)
+        ]
         quads = [(a, b, c) for a, b, c, _ in cells] + [(b, d, c) for _, b, c, d in cells]
         floor = trimesh.Trimesh(vertices=vertices, faces=np.array(quads), process=False)
         grey = np.random.default_rng(0).integers(20, 235, n * n).astype(np.uint8)
@@ -74,10 +77,23 @@ def _room(path, textured: bool):
 
 def _room_config(tmp_path, textured: bool):
     path = _room(tmp_path / f"room-{textured}.ply", textured)
-    return load_config("smoke", [
-        "--world.name", "mesh", "--world.path", str(path), "--eval.controllers", "[pd]",
-        "--eval.certificate", "false", "--eval.gains", "config", "--sim.clearance", "0.2",
-    ])  # fmt: skip
+    return load_config(
+        "smoke",
+        [
+            "--world.name",
+            "mesh",
+            "--world.path",
+            str(path),
+            "--eval.controllers",
+            "[pd]",
+            "--eval.certificate",
+            "false",
+            "--eval.gains",
+            "config",
+            "--sim.clearance",
+            "0.2",
+        ],
+    )
 
 
 @pytest.mark.parametrize("textured", [False, True])

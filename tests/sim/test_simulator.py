@@ -202,8 +202,16 @@ def test_a_prepared_world_is_ready_and_takes_the_parked_worlds_workers():
 def _flown(sim, r, p, policy, keep):
     """fly() 5 steps -> (flight, [(t, obs)] seen, alongside calls, views cast, final state, last y)."""
     seen, calls, cast_before = [], [], sim.views_cast
-    flight = fly(sim, Start(r, p), 5, policy, keep=keep, nearness=True,
-                 observe=lambda t, obs: seen.append((t, obs)), alongside=lambda: calls.append(1))  # fmt: skip
+    flight = fly(
+        sim,
+        Start(r, p),
+        5,
+        policy,
+        keep=keep,
+        nearness=True,
+        observe=lambda t, obs: seen.append((t, obs)),
+        alongside=lambda: calls.append(1),
+    )
     return flight, seen, calls, sim.views_cast - cast_before, sim.state, sim.photoreceptors.y.clone()
 
 
@@ -241,7 +249,9 @@ def test_an_open_loop_flight_that_runs_away_is_flown_again_step_by_step(sim):
     states = sim.constant_trajectory(r, p, tau, torch.zeros(3, 3), 3)
     assert [bool(s.omega[1].norm() > MAX_OMEGA) for s in states[1:]] == [True] * 3
     assert _open_loop(sim, Start(r, p), 3, constant(tau, torch.zeros(3, 3)), False, None) is None
-    flights = [fly(sim, Start(r, p), 3, policy, keep=("y",)) for policy in
-               (constant(tau, torch.zeros(3, 3)), lambda obs: (tau, torch.zeros(3, 3)))]  # fmt: skip
+    flights = [
+        fly(sim, Start(r, p), 3, policy, keep=("y",))
+        for policy in (constant(tau, torch.zeros(3, 3)), lambda obs: (tau, torch.zeros(3, 3)))
+    ]
     assert flights[0].diverged.tolist() == flights[1].diverged.tolist() == [False, True, False]
     assert torch.equal(flights[0].records["y"], flights[1].records["y"])

@@ -53,7 +53,7 @@ from torch import nn
 from ...config import Config, ConfigError
 from ...control import TensorController, learned_controller
 from ...runs.checkpoint import CheckpointError
-from ...runs.rundir import peak_rss_mb
+from ...runs.processes import peak_rss_mb
 from ...sim.simulator import Simulator
 from ..learner import Snapshot
 
