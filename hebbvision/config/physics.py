@@ -297,9 +297,8 @@ class ControlConfig:
     """photometric: Levenberg-Marquardt damping of the Gauss-Newton step."""
     precision: Literal["auto", "float32", "bfloat16"] = "auto"
     """Learned (dense) laws: dtype of the (B, n) @ (n, 3n) product. bfloat16 (float32 accumulation) is
-    ~5x faster on CPUs with AMX/AVX512-BF16 and on GPUs of compute capability >= 8; auto picks it there
-    and float32 elsewhere. Measured on the forest checkpoint (48 runs from 10 deg / 0.25 m, 10 s):
-    per-run final errors differ from float32 by 0.003 deg / 0.2 mm (median), 0.09 deg / 1.1 cm (max)."""
+    native on CPUs with AMX/AVX512-BF16 and on GPUs of compute capability >= 8, where auto picks it, and
+    float32 elsewhere; the flights differ from float32's only slightly (benchmarks/README.md)."""
 
     def __post_init__(self):
         require("k_p", self.k_p, self.k_p >= 0, "a gain >= 0")

@@ -89,8 +89,8 @@ class DenseTensor(ControlTensor):
         """(n, 3n) T[u, k, v] with columns (u, k), contiguous, in the compute dtype.
 
         A frozen tensor's copy is cached until the tensor changes (in-place edits bump ``_version``):
-        the product with a contiguous right operand is 25-35 % faster than with the transposed view
-        (measured, B = 256, n = 1398, float32 and bfloat16 alike). A trainable tensor is used as is, in
+        the product with a contiguous right operand is faster than with the transposed view
+        (benchmarks/README.md). A trainable tensor is used as is, in
         its own dtype, so gradients flow into it.
         """
         flat = self.tensor.reshape(self.n * 3, self.n)
@@ -158,8 +158,8 @@ class GeometricTensor(ControlTensor):
         if weights is not None:
             w = w * weights
         o = (self.operator(y) @ y.T.contiguous()).reshape(3, self.n, -1)  # [k, v, b] = (O y)^k_v
-        # an elementwise product and a sum in o's own layout: einsum's path for it was 3-5x slower, and
-        # bmm over a permuted view takes a slow path on busy cores (5 s instead of 10 ms, measured)
+        # an elementwise product and a sum in o's own layout: einsum's path for it and bmm over a
+        # permuted view are slower (benchmarks/README.md)
         return (o * w.T[None]).sum(1).T
 
     def dense(self) -> torch.Tensor:

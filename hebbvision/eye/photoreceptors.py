@@ -205,7 +205,7 @@ class Lighting:
 def quantize_8bit(y: torch.Tensor) -> torch.Tensor:
     """(...) luminance in [0, 1] rounded to the 8-bit grid k/255 (clamped first); y is not modified."""
     # in place on clamp's fresh copy: one allocation instead of four (the same ops, the same bits); each
-    # (256, 1398) temporary freed back to the OS page-faults on the next, measured 10x this function's time
+    # (256, 1398) temporary freed back to the OS page-faults on the next
     return y.clamp(0.0, 1.0).mul_(255.0).round_().div_(255.0)
 
 

@@ -99,13 +99,12 @@ def finish_tensors(
     controller's tensors (in the same form):
     the index swap into eq. 10's order, then the sign-and-scale calibration on the reservoirs.
 
-    Index trap, decided by measurement: the learned tensor's first index u is the one y_dot occupied,
+    Index trap: the learned tensor's first index u is the one y_dot occupied,
     its last the one y occupied; eq. 10 contracts e (which plays y_dot's role) with the *last* index.
     So swap them: then A ~ S and B ~ grad act on y and are correlated with e, as in the known-geometry
     law. Contracted literally, A gives the law with its sign flipped (S is anti-self-adjoint), but B
-    gains a spurious term (on the sphere int grad f = 2 int f s, grad is not anti-self-adjoint).
-    Measured at paper scale: learned v-estimate cosine 0.13 -> 0.22, omega 0.88 -> 0.91, servo
-    translation 10 -> 6.5 cm median in 6 s, and both calibration factors become positive.
+    gains a spurious term (on the sphere int grad f = 2 int f s, grad is not anti-self-adjoint); with
+    the swap both calibration factors are positive (CHANGELOG.md: what the swap changed).
 
     ``motion_saturation``: the controller's ``saturate_motion`` alpha (None: off), calibrated with.
     Returns raw A, B (swapped), calibration factors, calibrated A, B, y_offset and motion_saturation.

@@ -28,9 +28,9 @@ def _host_float32(*xs: torch.Tensor) -> bool:
 def gram(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
     """(S, m), (S, n) -> (m, n) left^T right, in the inputs' dtype.
 
-    CPU float32 goes to scipy's OpenBLAS sgemm: measured 1.5x the FLOP rate of torch's matmul (MKL) on
-    this project's AMD machines (133 vs 85 GFLOP/s, two cores, the Hebbian shape (3n x S) @ (S x n));
-    anything else (GPU, float64, autograd) is torch's ``left.T @ right``.
+    CPU float32 goes to scipy's OpenBLAS sgemm, faster than torch's matmul (MKL) on AMD CPUs for the
+    Hebbian shape (3n x S) @ (S x n) (benchmarks/README.md); anything else (GPU, float64, autograd) is
+    torch's ``left.T @ right``.
     """
     if not _host_float32(left, right):
         return left.T @ right
@@ -42,7 +42,7 @@ def gram(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
 
 def self_gram(x: torch.Tensor) -> torch.Tensor:
     """(S, n) -> (n, n) x^T x, in x's dtype. CPU float32: OpenBLAS ssyrk, which computes one triangle
-    (half the FLOPs of a product; measured 2x torch's ``x.T @ x``), mirrored into the other."""
+    (half the FLOPs of a product), mirrored into the other."""
     if not _host_float32(x):
         return x.T @ x
     upper = torch.from_numpy(blas.ssyrk(1.0, np.ascontiguousarray(x.numpy()).T))  # C = a a^T, a = x^T
@@ -51,7 +51,7 @@ def self_gram(x: torch.Tensor) -> torch.Tensor:
 
 def _first_moment(y_dot: torch.Tensor, command: torch.Tensor) -> torch.Tensor:
     """(S, n), (S, 3) -> (n, 3) sum_i y_dot_i^u command_i^k, as the (3, S) @ (S, n) product: torch's
-    ``y_dot.T @ command`` of this thin shape took 54 ms on one core, this 5 ms."""
+    ``y_dot.T @ command`` of this thin shape takes a slow path (benchmarks/README.md)."""
     return (command.T.contiguous() @ y_dot).T
 
 
@@ -82,7 +82,7 @@ class HebbianAccumulator(nn.Module):
         """
         n, factors = y.shape[-1], (y_dot[:, :, None], command[:, None, :])
         if _host_float32(*factors):
-            # into a kept buffer: a fresh 86 MB one page-faults on every write (84 vs 22 ms, one core)
+            # into a kept buffer: a fresh one (86 MB for the fly's eye) page-faults on every write
             shape = (len(y_dot), n, 3)
             if self._scratch is None or self._scratch.shape != shape:
                 self._scratch = torch.empty(shape)

@@ -305,10 +305,9 @@ class ParallelEmbreeRayCaster(RayCasterBase):
     def take_workers(self, other) -> bool:
         """Take over ``other``'s running workers (``other`` is left without), which load this caster's
         mesh by a job instead of this caster forking its own: after a fork the parent pays a
-        copy-on-write fault on every page it writes next (measured: ~0.25 s of a 1.4 s bootstrap
-        batch). The workers then build their own scene (no ``share_scene``). False, nothing taken,
-        where this caster has workers, or ``other`` none of the same kind (count, start method, timeout,
-        robustness)."""
+        copy-on-write fault on every page it writes next (benchmarks/README.md). The workers then build
+        their own scene (no ``share_scene``). False, nothing taken, where this caster has workers, or
+        ``other`` none of the same kind (count, start method, timeout, robustness)."""
         kind = ("num_workers", "start_method", "timeout", "robust")
         pool = getattr(other, "_pool", None)
         if (
@@ -361,7 +360,7 @@ class ParallelEmbreeRayCaster(RayCasterBase):
         capacity = len(buf) // _RAY_BYTES
         views = _ray_views(buf, capacity)
         # numpy copies, not torch ones: torch's OpenMP threads keep spinning after a parallel copy and
-        # take the core the worker is about to need (measured: mp fell to 0.5× one core)
+        # take the core the worker is about to need
         views["origins"][:n] = origins.detach().cpu().numpy()
         views["directions"][:n] = directions.detach().cpu().numpy()
         pool.run(_cast_job, "cast", capacity, n, self.chunk_rays, max_distance, local=self._local.state)

@@ -41,8 +41,7 @@ def one_core():
 
     Why: the pool has a worker per core but one, so this process's fair share while they cast is one
     core; a second torch or OpenBLAS thread takes a worker's core, and the threads of a parallel kernel
-    wait for each other at every barrier, so both sides slow down (measured on two cores: a Hebbian
-    update alongside a forest render took 1.95 s with two BLAS threads, 1.74 s with one).
+    wait for each other at every barrier, so both sides slow down (benchmarks/README.md).
     """
     threads = torch.get_num_threads()
     torch.set_num_threads(1)

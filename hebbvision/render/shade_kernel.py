@@ -9,26 +9,22 @@ and the two are tested against each other and against ``World.luminance_at``.
 The kernel reads the shader's tables (``ShadingTables``, plain numpy arrays, picklable and cheap to
 put in shared memory): per-face rows, the mip atlas and its level rectangles.
 
-Speed notes (``benchmarks/shade_kernel.py`` measures them):
+How it is written, and why (what each choice gains: benchmarks/README.md):
 - One kernel call shades and reduces a whole chunk, and no helper it calls takes an array: numba
   increfs/decrefs every array argument of an inlined or called jit function, two atomic operations
-  per array per hit, which cost more than all the shading arithmetic together.
+  per array per hit.
 - All float32: Python float literals would promote every expression to float64, hence the ``_F*``
   constants; floors of the (non-negative) texel coordinates are integer truncations.
 - Everything a hit needs from its face is in one 64-byte row (``kernel_rows``), texture index included.
 - Each atlas texel is stored with its right, lower and lower-right neighbours (``quad_atlas``): a
-  bilinear lookup is one 16-byte read in one cache line, not two rows' reads (mipmapped: -10 %).
+  bilinear lookup is one 16-byte read in one cache line, not two rows' reads.
 - The mip level uses ``fast_log2``, which the torch shader computes identically.
 - A hit whose footprint covers >= 2^top texels is at its texture's 1x1 top level (fast_log2 is exact at
   powers of two and increasing): its sample is that texel, kept in the face row, with no level, texel
-  index or lookup computed. In the forest at K = 1 that is 55 % of the hits; shading -20 %, the
-  one-core renderer -3.5 % (interleaved A/B, views bit-identical).
-- Array indices are unsigned (``_U``): numba wraps negative signed indices around, three
-  instructions per access, ~10 % of the kernel.
-- The face row of the hit ``PREFETCH`` rays ahead is prefetched (``_prefetch``): at K = 1 neighbouring
-  rays are ~5 degrees apart and hit different faces, so nearly every row read missed the core's L2
-  (the 60k-face forest's rows are 3.8 MB, and the cast between chunks evicts them); in the renderer the
-  prefetch raised one core from 0.85x to 0.90x raw Embree at K = 1 (``benchmarks/render.py``).
+  index or lookup computed.
+- Array indices are unsigned (``_U``): numba wraps negative signed indices around.
+- The face row of the hit ``PREFETCH`` rays ahead is prefetched (``_prefetch``): neighbouring rays hit
+  different faces, and the cast between chunks evicts the rows from the core's caches.
 """
 
 from __future__ import annotations
@@ -123,8 +119,8 @@ def _float(typingctx, i):
 
 
 _F0, _F1, _FHALF, _FMINCOS, _FMAXT = (np.float32(x) for x in (0.0, 1.0, 0.5, 0.1, 1e6))
-_U = np.uintp  # array indices as unsigned ints: numba then skips the negative-index wraparound (-10 %)
-PREFETCH = 8  # rays ahead whose face row is prefetched: 4-16 measured alike, 32 too far
+_U = np.uintp  # array indices as unsigned ints: numba then skips the negative-index wraparound
+PREFETCH = 8  # rays ahead whose face row is prefetched (benchmarks/README.md: the distance)
 _LOG2_C = np.float32(0.3466)  # fast_log2's mantissa curvature: the minimax choice (see there)
 
 

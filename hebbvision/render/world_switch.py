@@ -2,9 +2,9 @@
 
 Why keep one: bootstrapping alternates the main world with the force episodes' worlds, so keeping the
 previous world's renderer (BVH, shading tables, worker processes) halves its renderer builds. Why hand
-workers over: a new world's renderer that started its own workers would fork, and after a fork the
-parent pays a copy-on-write fault on every page it writes next (measured: ~0.25 s of a 1.4 s bootstrap
-batch); instead it takes the retired renderer's workers, which load its world by a job (``take_workers``).
+workers over: a new world's renderer that started its own workers would fork, and after a fork the parent
+pays a copy-on-write fault on every page it writes next (benchmarks/README.md); instead it takes the
+retired renderer's workers, which load its world by a job (``take_workers``).
 """
 
 from __future__ import annotations
