@@ -1,6 +1,6 @@
 """Per-ommatidium values as pictures on the paper's cylindrical eye map, fast enough for every frame.
 
-``plotting.eye_figure`` draws one figure with matplotlib (~0.2 s); an animation needs hundreds. Here
+``runs.plotting.eye_figure`` draws one figure with matplotlib (~0.2 s); an animation needs hundreds. Here
 the same picture -- the Delaunay triangulation of the projected axes, values interpolated linearly in
 each triangle (matplotlib's Gouraud shading), triangles longer than 4 ommatidial spacings masked as
 blind spots -- is precomputed once per eye as 3 ommatidia and 3 weights per pixel, so a frame is a

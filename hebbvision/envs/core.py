@@ -12,7 +12,7 @@ Actions (6,): [torque (3), force (3)] in the body frame (second order) or [omega
 order); ``env.actions = normalized`` scales [-1, 1] (clipped) by ``max_angular`` and ``max_linear``
 (torque = |I| a max_angular, force = m a max_linear), ``units`` takes N m and N (rad/s and m/s).
 
-A step is one ``episodes.guarded_step``: the simulator step with the divergence guards of every loop in
+A step is one ``sim.episodes.guarded_step``: the simulator step with the divergence guards of every loop in
 hebbvision. Then a body terminates when it diverged (non-finite or runaway), collided (a surface within
 ``env.collision_distance``) or left the world's flight box; it is truncated after ``env.duration`` s.
 """

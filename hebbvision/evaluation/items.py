@@ -5,7 +5,7 @@ A paper-grade evaluation is hours of flying (configs/eval-paper.yaml: about an h
 and ``hebbvision-eval --resume`` flies only the items that are missing. Each item is one ``.npz`` file
 (numpy arrays only, read with ``allow_pickle=False``: loading never executes code from the file),
 written atomically, so a kill mid-write leaves no half item, and it records which controller flew it
-(label and checkpoint sha256) and which code (``provenance.code_version``: summary.json counts the
+(label and checkpoint sha256) and which code (``util.provenance.code_version``: summary.json counts the
 items by version, so a table of items flown by several versions says so). DIR/items/key.json records
 the resolved config the items are results of, the learning sections and the controller list aside: a
 resume with another config is refused with the differences named (the items would no longer be the

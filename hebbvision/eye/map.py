@@ -81,7 +81,7 @@ class Eye:
     sensor: SensorFaults | None = None
     """Photoreceptor faults (gain, offset, dead or stuck ommatidia) of a faulty true eye; None: none."""
     faults: tuple[tuple[str, float, int], ...] = ()
-    """(kind, level, seed) of each fault applied to the nominal map (``eye_faults.apply_faults``)."""
+    """(kind, level, seed) of each fault applied to the nominal map (``faults.apply_faults``)."""
     nominal: Eye | None = None
     """A faulty true eye's nominal map (what an uncalibrated engineer believes the eye is); None for an
     eye without faults, which is its own nominal map."""

@@ -1,7 +1,7 @@
 """Eye maps: the registry of ommatidial direction maps (body frame +X front, +Y left, +Z up) and the eye
 files (CSV, CompoundRay).
 
-`get_eye(name, **kwargs)` builds an immutable `Eye` (``eye_map.py``: its geometry, neighbours, solid
+`get_eye(name, **kwargs)` builds an immutable `Eye` (``map.py``: its geometry, neighbours, solid
 angles and the lazily built ∇ and S operators) from the registry.
 """
 
