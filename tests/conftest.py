@@ -11,6 +11,11 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 """The checkout's configs/: tests name their files by absolute path, so they run from any directory."""
 
 
+TINY = ["--bootstrap.episodes", "32", "--bootstrap.force_episodes", "32", "--sim.batch_size", "16"]
+TINY += ["--bootstrap.force_worlds", "main"]
+"""Overrides of the smoke config for a bootstrap of a few seconds (force episodes in the main world)."""
+
+
 def config_path(name: str) -> str:
     """The path of configs/<name>.yaml, as a string (an argument for load_config and the programs)."""
     return str(CONFIGS / f"{name}.yaml")

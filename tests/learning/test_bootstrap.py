@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import config_path
+from conftest import TINY, config_path
 from smoke_numbers import mismatches, smoke_numbers
 
 from hebbvision import load_config
@@ -22,16 +22,6 @@ from hebbvision.runs.checkpoint import CheckpointError, load_checkpoint, load_co
 from hebbvision.sim.simulator import Simulator
 
 ROOT = Path(__file__).resolve().parents[2]
-TINY = [
-    "--bootstrap.episodes",
-    "32",
-    "--bootstrap.force_episodes",
-    "32",
-    "--sim.batch_size",
-    "16",
-    "--bootstrap.force_worlds",
-    "main",
-]
 
 
 def learn_batches(learner, batches=None):

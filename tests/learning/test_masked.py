@@ -4,6 +4,7 @@ invariance, the sparse law's calibration, controller, checkpoint, resume and Ten
 
 import pytest
 import torch
+from conftest import TINY
 
 from hebbvision import load_config
 from hebbvision.config import ConfigError
@@ -24,17 +25,6 @@ from hebbvision.programs.train import resume_from, save_learner_checkpoint
 from hebbvision.runs.checkpoint import CheckpointError, load_checkpoint, load_controller
 from hebbvision.runs.tensorboard import receptive_field_images
 from hebbvision.sim.simulator import Simulator
-
-TINY = [
-    "--bootstrap.episodes",
-    "32",
-    "--bootstrap.force_episodes",
-    "32",
-    "--sim.batch_size",
-    "16",
-    "--bootstrap.force_worlds",
-    "main",
-]
 
 
 def smooth_images(s: int, n: int, seed: int) -> torch.Tensor:
