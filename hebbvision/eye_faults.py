@@ -24,9 +24,21 @@ import torch
 from .config import EyeConfig, FaultConfig
 from .eye import Eye, SensorFaults, make_eye, map_from_config
 
-__all__ = ["apply_faults", "calibrated_eye", "eye_from_config", "fault_generator", "mirror_field"]
+__all__ = [
+    "apply_faults",
+    "calibrated_eye",
+    "eye_from_config",
+    "fault_generator",
+    "mirror_field",
+    "miswiring",
+    "mount_rotation",
+]
 
-GEOMETRY = ("jitter", "mirror", "acceptance")
+MOUNT_AXES = {"mount_roll": 0, "mount_pitch": 1, "mount_yaw": 2}
+"""The body axis (x, y, z) each mount fault turns the eye about."""
+MOVED = ("jitter", "mirror", "miswire", *MOUNT_AXES)
+"""Faults that move the axes: the true eye's neighbours and solid angles are derived anew."""
+GEOMETRY = (*MOVED, "acceptance")
 """Faults of where the ommatidia look and how wide (the rest are faults of the photoreceptors)."""
 
 MIRROR_DEGREE = 2
@@ -51,6 +63,27 @@ def _move(d: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     return torch.cos(r) * d + torch.sinc(r / torch.pi) * t
 
 
+def miswiring(n: int, fraction: float, generator: torch.Generator) -> torch.Tensor:
+    """(n,) int64 sigma: output i carries ommatidium sigma[i]. round(fraction n) ommatidia, drawn at random,
+    are wired in a random cycle (each of them to another's output, none to its own); the rest are
+    sigma[i] = i."""
+    sigma = torch.arange(n)
+    chosen = torch.randperm(n, generator=generator)[: round(fraction * n)]
+    if len(chosen) >= 2:
+        sigma[chosen] = chosen.roll(1)
+    return sigma
+
+
+def mount_rotation(kind: str, degrees: float) -> torch.Tensor:
+    """(3, 3) float64: the rotation of the eye in the body, ``degrees`` about the body axis of ``kind``."""
+    i, j = [k for k in range(3) if k != MOUNT_AXES[kind]]  # the plane it turns: (y, z), (z, x), (x, y)
+    i, j = (j, i) if MOUNT_AXES[kind] == 1 else (i, j)
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    rotation = torch.eye(3, dtype=torch.float64)
+    rotation[i, i], rotation[i, j], rotation[j, i], rotation[j, j] = c, -s, s, c
+    return rotation
+
+
 def mirror_field(d: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
     """(n, 3) a random smooth tangent field at the directions d: a polynomial vector field of degree
     ``MIRROR_DEGREE`` with standard normal coefficients, projected on the tangent planes, unit RMS."""
@@ -69,9 +102,10 @@ def mirror_field(d: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
 def apply_faults(nominal: Eye, faults: Sequence[FaultConfig]) -> Eye:
     """The true eye: ``nominal`` with ``faults`` applied in order (see FaultConfig for each kind).
 
-    Jitter and the mirror move the axes (the true eye's neighbours and solid angles are derived anew from
-    them, as a calibration would); acceptance scales each FWHM; gain, offset, dead and stuck set the
-    photoreceptors' ``SensorFaults``. No faults: ``nominal`` itself.
+    Jitter, the mirror, miswiring and the mount move the axes (the true eye's neighbours and solid angles
+    are derived anew from them, as a calibration would); miswiring moves each chosen ommatidium's
+    acceptance and photoreceptor with it; acceptance scales each FWHM; gain, offset, dead and stuck set
+    the photoreceptors' ``SensorFaults``. No faults: ``nominal`` itself.
     """
     if not faults:
         return nominal
@@ -87,6 +121,12 @@ def apply_faults(nominal: Eye, faults: Sequence[FaultConfig]) -> Eye:
             d = _move(d, _tangent(d, noise) * np.radians(f.level))
         elif f.kind == "mirror":
             d = _move(d, mirror_field(d, gen) * np.radians(f.level))
+        elif f.kind == "miswire":
+            sigma = miswiring(n, f.level, gen)
+            d, fwhm, gain, offset = d[sigma], fwhm[sigma], gain[sigma], offset[sigma]
+            stuck, value = stuck[sigma], value[sigma]
+        elif f.kind in MOUNT_AXES:
+            d = d @ mount_rotation(f.kind, f.level).T
         elif f.kind == "acceptance":
             fwhm = fwhm * torch.exp(f.level * torch.randn(n, generator=gen, dtype=torch.float64))
         elif f.kind == "gain":
@@ -99,7 +139,7 @@ def apply_faults(nominal: Eye, faults: Sequence[FaultConfig]) -> Eye:
             stuck[chosen] = True
             value[chosen] = 0.0 if f.kind == "dead" else levels[chosen]
     kinds = {f.kind for f in faults}
-    if kinds & {"jitter", "mirror"}:
+    if kinds & set(MOVED):
         true = make_eye(nominal.name, d.numpy(), acceptance_fwhm=fwhm.numpy())
     else:
         true = dataclasses.replace(nominal, acceptance_fwhm=fwhm)

@@ -90,6 +90,10 @@ _FAULT_LEVELS = {  # kind: (largest level, what the level is)
     "acceptance": (2.0, "an acceptance-FWHM spread sigma in [0, 2] (of ln FWHM)"),
     "gain": (2.0, "a gain spread sigma in [0, 2] (of ln gain)"),
     "offset": (1.0, "an offset sigma in [0, 1] (luminance units)"),
+    "miswire": (1.0, "a fraction of miswired ommatidia in [0, 1]"),
+    "mount_roll": (180.0, "a mount rotation in [0, 180] deg"),
+    "mount_pitch": (180.0, "a mount rotation in [0, 180] deg"),
+    "mount_yaw": (180.0, "a mount rotation in [0, 180] deg"),
 }
 
 
@@ -98,14 +102,22 @@ class FaultConfig:
     """One eye fault: what differs between the eye the engineer believes in (the nominal map) and the
     true eye. Geometry: ``jitter`` (every axis moved by an isotropic Gaussian tangent offset of sigma
     ``level`` deg per axis), ``mirror`` (a smooth random warp of the axes, RMS displacement ``level`` deg),
-    ``acceptance`` (each FWHM times exp(level z)); sensor: ``gain`` (each output times exp(level z):
+    ``acceptance`` (each FWHM times exp(level z)), ``miswire`` (a fraction ``level`` of the ommatidia,
+    each with its photoreceptor, wired to one another's outputs), ``mount_roll`` / ``mount_pitch`` /
+    ``mount_yaw`` (the whole eye turned in the body by ``level`` deg about the body's x / y / z axis: a
+    head not straight, a camera mounted askew); sensor: ``gain`` (each output times exp(level z):
     vignetting), ``offset`` (plus level z luminance: fixed-pattern noise), ``dead`` (a fraction ``level``
     of the ommatidia report 0), ``stuck`` (a fraction reports a constant in [0, 1])."""
 
-    kind: Literal["jitter", "mirror", "acceptance", "gain", "offset", "dead", "stuck"]
-    """jitter, mirror, acceptance (geometry and optics); gain, offset, dead, stuck (sensor)."""
+    kind: Literal[
+        "jitter", "mirror", "acceptance", "miswire", "mount_roll", "mount_pitch", "mount_yaw",
+        "gain", "offset", "dead", "stuck",
+    ]  # fmt: skip
+    """jitter, mirror, acceptance, miswire, mount_* (geometry, optics, wiring); gain, offset, dead, stuck
+    (sensor)."""
     level: float = 0.0
-    """jitter, mirror: deg; acceptance, gain: sigma of the log; offset: luminance; dead, stuck: fraction."""
+    """jitter, mirror, mount_*: deg; acceptance, gain: sigma of the log; offset: luminance; miswire, dead,
+    stuck: fraction."""
     seed: int = 0
     """Seed of this fault's random draw (the same kind, level and seed: the same eye)."""
 
