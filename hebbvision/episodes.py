@@ -38,10 +38,12 @@ __all__ = [
     "Constant",
     "Flight",
     "Policy",
+    "QueuedFlight",
     "Start",
     "constant",
     "controlled_by",
     "fly",
+    "fly_queue",
     "guarded_step",
 ]
 
@@ -227,3 +229,107 @@ def guarded_step(sim: Simulator, a, b, diverged: torch.Tensor, nearness: bool = 
     # unconditionally (a no-op for the usual all-False mask): no host round trip in the step
     sim.stop(runaway & ~diverged, before)
     return Observation(obs.y, obs.y_dot, obs.mu, sim.state), diverged | runaway
+
+
+@dataclass(frozen=True)
+class QueuedFlight:
+    """A queue of N starts flown through fewer simulator bodies (``fly_queue``).
+
+    diverged: (N,) bool: the run's command or state became non-finite or ran away
+    halted:   (N,) bool: stopped by the caller's ``halt`` (and not diverged)
+    ended:    (N,) int64: the run's own step at which it ended (``steps``: flown to the end)
+    """
+
+    diverged: torch.Tensor
+    halted: torch.Tensor
+    ended: torch.Tensor
+
+
+def fly_queue(
+    sim: Simulator,
+    start: Start,
+    steps: int,
+    policy: Policy,
+    slots: int,
+    *,
+    observe: Callable[[torch.Tensor, torch.Tensor, torch.Tensor, Observation], None] | None = None,
+    halt: Callable[[torch.Tensor, torch.Tensor, Observation], torch.Tensor] | None = None,
+    nearness: bool = False,
+) -> QueuedFlight:
+    """Fly each of the N runs of ``start`` for ``steps`` steps through ``slots`` simulator bodies: a run
+    that ends (its steps flown, diverged, or stopped by ``halt``) frees its body for the next start, whose
+    flight begins at its own t = 0 (``Simulator.reset_bodies``), so the renderer's batch stays full until
+    the queue is empty. Each run is flown as ``fly`` flies it (a body's flight does not depend on its
+    batch), with the same guards; under ``torch.no_grad``.
+
+    ``observe(rows, runs, t, obs)``: after the reset, every step and every refill, with (B,) bool ``rows``
+    the bodies reported now, (B,) int64 ``runs`` the run each body flies and ``t`` the run's own step
+    (refilled bodies at t = 0). ``halt(runs, t, obs) -> (B,) bool``: bodies to stop, as in ``fly``.
+    Refused (ValueError) under a lighting ramp or light adaptation: their clock is the batch's, not a
+    run's."""
+    if getattr(sim.lighting, "ramp", 0.0) != 0.0 or sim.cfg.optics.adaptation != "none":
+        raise ValueError(
+            "fly_queue: a lighting ramp or light adaptation runs on the batch's clock, so a run started "
+            "later would see other light: fly the runs as one batch (fly), e.g. eval.queue_slots null"
+        )
+    n_runs = start.position.shape[0]
+    size = min(slots, n_runs)
+
+    def pick(idx: torch.Tensor) -> dict:
+        moving = {k: getattr(start, k) for k in ("omega", "v") if getattr(start, k) is not None}
+        return {"rotation": start.rotation[idx], "position": start.position[idx],
+                **{k: x[idx] for k, x in moving.items()}}  # fmt: skip
+
+    diverged_run = torch.zeros(n_runs, dtype=torch.bool)
+    halted_run = torch.zeros_like(diverged_run)
+    ended = torch.full((n_runs,), steps, dtype=torch.long)
+    with torch.no_grad():
+        first = pick(torch.arange(size))
+        obs = sim.reset(first.pop("rotation"), first.pop("position"), nearness=nearness, **first)
+        device = obs.y.device
+        runs = torch.arange(size, device=device)
+        t = torch.zeros(size, dtype=torch.long, device=device)
+        diverged = torch.zeros(size, dtype=torch.bool, device=device)
+        halted, idle = torch.zeros_like(diverged), torch.zeros_like(diverged)
+        queued = size
+        if observe is not None:
+            observe(~idle, runs, t, obs)
+        while not bool(idle.all()):
+            a, b = policy(obs)
+            obs, diverged = guarded_step(sim, a, b, diverged | halted | idle, nearness)
+            diverged = diverged & ~halted & ~idle
+            t = t + (~idle).long()
+            if halt is not None:
+                newly = halt(runs, t, obs) & ~diverged & ~halted & ~idle
+                sim.stop(newly)
+                halted = halted | newly
+                obs = Observation(obs.y, obs.y_dot, obs.mu, sim.state)
+            if observe is not None:
+                observe(~idle, runs, t, obs)
+            done = ~idle & (diverged | halted | (t >= steps))
+            if not bool(done.any()):
+                continue
+            rows = done.nonzero().squeeze(-1)
+            finished = runs[rows].cpu()
+            diverged_run[finished], halted_run[finished] = diverged[rows].cpu(), halted[rows].cpu()
+            ended[finished] = t[rows].cpu()
+            count = min(len(rows), n_runs - queued)
+            refill, rest = rows[:count], rows[count:]
+            if count:
+                new = torch.arange(queued, queued + count)
+                queued += count
+                mask = torch.zeros_like(idle).index_fill(0, refill, True)
+                nxt = pick(new)
+                seen = sim.reset_bodies(mask, nxt.pop("rotation"), nxt.pop("position"), nearness=nearness, **nxt)
+                mu = obs.mu if obs.mu is None else obs.mu.index_copy(0, refill, seen.mu.to(obs.mu.dtype))
+                obs = Observation(obs.y.index_copy(0, refill, seen.y), obs.y_dot.index_copy(0, refill, seen.y_dot),
+                                  mu, sim.state)  # fmt: skip
+                runs = runs.index_copy(0, refill, new.to(device))
+                t = t.index_fill(0, refill, 0)
+                diverged, halted = diverged.index_fill(0, refill, False), halted.index_fill(0, refill, False)
+                if observe is not None:
+                    observe(mask, runs, t, obs)
+            if len(rest):
+                idle = idle.index_fill(0, rest, True)
+                sim.stop(idle)
+    return QueuedFlight(diverged_run, halted_run, ended)

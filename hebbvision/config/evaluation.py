@@ -73,6 +73,12 @@ class EvalConfig:
     """The settled stop's tube, a fraction of the run's success thresholds (both errors)."""
     settle_hold: float = 3.0
     """The settled stop's hold, s: how long both errors stay inside the tube (at least settle_window)."""
+    queue_slots: int | None = None
+    """Fly each batch's runs (sim.batch_size of them) through this many simulator bodies: a run that ends
+    frees its body for the next run's start, so the renderer's batch stays full while runs stop at
+    different times (null: the whole batch at once). A body's flight does not depend on its batch: the
+    same verdict up to the batch's floating-point order (bit for bit in float64). Not with a lighting
+    ramp or light adaptation (their clock is the batch's)."""
     save_trajectories: bool = False
     """Also write DIR/trajectories.npz: every run's rotation (deg) and translation (m) error at every step,
     per controller (T, N) float32, for analyses of the runs themselves (reproduce/settle_rule.py)."""
@@ -120,6 +126,8 @@ class EvalConfig:
             f"a hold >= settle_window = {self.settle_window} s",
         )
         require("subrays", self.subrays, self.subrays is None or self.subrays >= 1, "None or an integer >= 1")
+        require("queue_slots", self.queue_slots, self.queue_slots is None or self.queue_slots >= 1,
+                "null or an integer >= 1")  # fmt: skip
         # every level at least twice the absolute threshold, so that success needs real convergence
         rot_min, trans_min = 2 * self.success_rot_deg, 2 * self.success_trans_m
         require(

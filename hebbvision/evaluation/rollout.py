@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import torch
 
 from ..control import NoControl, needs_nearness
-from ..episodes import Start, controlled_by, fly
+from ..episodes import Start, controlled_by, fly, fly_queue
 from ..geometry import DEG, rotation_distance
 
 __all__ = [
@@ -234,6 +234,7 @@ def closed_loop(
     observe=None,
     settle: SettleRule | None = None,
     exempt: torch.Tensor | None = None,
+    slots: int | None = None,
 ) -> Trajectory:
     """Run ``controller`` in closed loop for ``duration`` s from rest at (B, 3, 3), (B, 3) world poses.
 
@@ -244,7 +245,8 @@ def closed_loop(
     ``flight_box`` (2, 3) world [low, high]: stop and mark the runs that leave it.
     ``settle``: stop the runs whose success it decides (module docstring), except the (B,) bool
     ``exempt`` ones (a run whose whole trajectory is wanted). The trajectory always has steps + 1 rows:
-    a stopped run's last row repeated.
+    a stopped run's last row repeated. ``slots``: fly the B runs through that many simulator bodies, a
+    queue of starts (``_queued``; ``observe`` then sees run 0 only, in body 0).
     """
     goal = goal if goal is not None else sim.goal()
     steps = max(1, round(duration / sim.dt))
@@ -252,6 +254,10 @@ def closed_loop(
     if isinstance(controller, NoControl):
         return _coast(sim, rotation, position, steps, rec, on_step, observe)
     nearness = needs_nearness(controller)
+    if slots is not None and slots < len(position):
+        box = None if flight_box is None else torch.as_tensor(flight_box).to(sim.device, sim.dtype)
+        return _queued(sim, controller, Start(rotation, position), steps, rec, slots, nearness,
+                       on_step, box, observe, settle, exempt)  # fmt: skip
 
     def seen(t: int, obs) -> None:
         rec.add(obs.state)
@@ -287,6 +293,67 @@ def closed_loop(
     if flight_box is not None:
         left = flight.halted.cpu() if settled_at is None else flight.halted.cpu() & (settled_at < 0)
     return rec.trajectory(sim.dt, flight.diverged.cpu(), left, steps + 1, settled_at)
+
+
+def _queued(sim, controller, start, steps, rec, slots, nearness, on_step, box, observe, settle, exempt):
+    """``closed_loop`` through ``slots`` bodies (``episodes.fly_queue``): the errors are kept per run at
+    the run's own steps, the settled stop's hold is counted per body from each run's first step on."""
+    n_runs, rows_t = len(start.position), steps + 1
+    rot_rows = torch.zeros(rows_t, n_runs, dtype=sim.dtype)
+    trans_rows = torch.zeros_like(rot_rows)
+    vel = [torch.zeros(rows_t, n_runs, 3, dtype=sim.dtype) for _ in range(2)] if rec.record else None
+    r_goal = rec.goal.rotation.expand(n_runs, 3, 3).cpu()
+    rot0 = rotation_distance(r_goal, start.rotation.to(r_goal)) / DEG
+    trans0 = (start.position.to(r_goal) - rec.goal.position.cpu()).norm(dim=-1)
+    tube = None
+    if settle is not None:
+        tube = [settle.tube * x for x in settle.criteria.thresholds_from(rot0, trans0)]
+        hold, count = settle.hold_steps(sim.dt), None
+    settled_at = torch.full((n_runs,), -1, dtype=torch.long)
+    exempt = torch.zeros(n_runs, dtype=torch.bool) if exempt is None else exempt.cpu()
+    bar = [0]  # steps reported to on_step: one a flown step, at most steps in all
+
+    def seen(rows, runs, t, obs):
+        if on_step is not None and bar[0] < steps and bool(rows.all()) and bool((t > 0).any()):
+            bar[0] += 1
+            on_step()
+        sel = rows.nonzero().squeeze(-1)
+        r, tt = runs[sel].cpu(), t[sel].cpu()
+        rot, trans = rec.errors(obs.state)
+        rot_rows[tt, r], trans_rows[tt, r] = rot[sel].cpu(), trans[sel].cpu()
+        if vel is not None:
+            vel[0][tt, r], vel[1][tt, r] = obs.state.omega[sel].cpu(), obs.state.v[sel].cpu()
+        if observe is not None and bool(rows[0]) and int(runs[0]) == 0:  # run 0 flies in body 0
+            observe(int(t[0]), obs)
+
+    def halt(runs, t, obs):
+        nonlocal count
+        out = torch.zeros_like(t, dtype=torch.bool)
+        if box is not None:
+            out |= ~((obs.state.p >= box[0]) & (obs.state.p <= box[1])).all(-1)
+        if tube is not None:
+            rot, trans = rec.errors(obs.state)
+            r = runs.clamp(min=0).cpu()
+            inside = (rot.cpu() <= tube[0][r]) & (trans.cpu() <= tube[1][r]) & ~exempt[r]
+            count = inside.long() if count is None else torch.where(t.cpu() == 1, inside.long(), (count + 1) * inside)
+            decided = count >= hold
+            settled_at[r[decided]] = t.cpu()[decided]
+            out |= decided.to(out.device)
+        return out
+
+    policy = controlled_by(controller, rec.goal, nearness)
+    flight = fly_queue(sim, start, steps, policy, slots, observe=seen, halt=halt, nearness=nearness)
+    for _ in range(steps - bar[0] if on_step is not None else 0):
+        on_step()
+    idx = torch.minimum(torch.arange(rows_t)[:, None], flight.ended[None, :])  # a stopped run held still
+    rot_rows, trans_rows = rot_rows.gather(0, idx), trans_rows.gather(0, idx)
+    if vel is not None:
+        vel = [v.gather(0, idx[..., None].expand_as(v)) for v in vel]
+    settled_at = torch.where(flight.diverged, -1, settled_at)
+    left = None if box is None else flight.halted & (settled_at < 0)
+    t = sim.dt * torch.arange(rows_t, dtype=torch.float64)
+    return Trajectory(t, rot_rows, trans_rows, *(vel or (None, None)), diverged=flight.diverged, left_box=left,
+                      settled_at=settled_at if settle is not None else None)  # fmt: skip
 
 
 def _coast(sim, rotation, position, steps, rec, on_step, observe=None) -> Trajectory:

@@ -67,7 +67,8 @@ def run_item(sim, goal, ctrl, r, p, ev, keep_example: bool, on_step, frames=None
         exempt = torch.zeros(len(p), dtype=torch.bool)
         exempt[0] = True
     traj = closed_loop(sim, ctrl, r, p, ev.duration, record=keep_example, goal=goal, on_step=on_step,
-                       flight_box=box, observe=recorder, settle=settle, exempt=exempt)  # fmt: skip
+                       flight_box=box, observe=recorder, settle=settle, exempt=exempt,
+                       slots=ev.queue_slots)  # fmt: skip
     rot, trans = final_errors(traj, ev.settle_window)
     out = {
         "final_rot": rot.cpu(),
