@@ -34,6 +34,7 @@ import torch
 from ..body.geometry import DEG, rotation_distance
 from ..control import NoControl, needs_nearness
 from ..sim.episodes import Start, controlled_by, fly
+from .queued import queued_loop
 
 __all__ = [
     "Criteria",
@@ -235,6 +236,7 @@ def closed_loop(
     observe=None,
     settle: SettleRule | None = None,
     exempt: torch.Tensor | None = None,
+    slots: int | None = None,
 ) -> Trajectory:
     """Run ``controller`` in closed loop for ``duration`` s from rest at (B, 3, 3), (B, 3) world poses.
 
@@ -245,7 +247,8 @@ def closed_loop(
     ``flight_box`` (2, 3) world [low, high]: stop and mark the runs that leave it.
     ``settle``: stop the runs whose success it decides (module docstring), except the (B,) bool
     ``exempt`` ones (a run whose whole trajectory is wanted). The trajectory always has steps + 1 rows:
-    a stopped run's last row repeated.
+    a stopped run's last row repeated. ``slots``: fly the B runs through that many simulator bodies, a
+    queue of starts (``queued.queued_loop``; ``observe`` then sees run 0 only, in body 0).
     """
     goal = goal if goal is not None else sim.goal()
     steps = max(1, round(duration / sim.dt))
@@ -253,6 +256,23 @@ def closed_loop(
     if isinstance(controller, NoControl):
         return _coast(sim, rotation, position, steps, rec, on_step, observe)
     nearness = needs_nearness(controller)
+    if slots is not None and slots < len(position):
+        box = None if flight_box is None else torch.as_tensor(flight_box).to(sim.device, sim.dtype)
+        rows = queued_loop(
+            sim,
+            controller,
+            Start(rotation, position),
+            steps,
+            rec,
+            slots,
+            nearness,
+            on_step,
+            box,
+            observe,
+            settle,
+            exempt,
+        )
+        return Trajectory(sim.dt * torch.arange(steps + 1, dtype=torch.float64), *rows)
 
     def seen(t: int, obs) -> None:
         rec.add(obs.state)

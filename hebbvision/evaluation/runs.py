@@ -79,6 +79,7 @@ def run_item(sim, goal, ctrl, r, p, ev, keep_example: bool, on_step, frames=None
         observe=recorder,
         settle=settle,
         exempt=exempt,
+        slots=ev.queue_slots,
     )
     rot, trans = final_errors(traj, ev.settle_window)
     out = {
