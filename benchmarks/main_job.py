@@ -4,7 +4,7 @@ defaults), timed with the raw Embree rate of the same run before and after; prin
 Both halves are bound by rendering, so the time scales with the inverse of the raw one-core Embree rate,
 which drifts by 2x between machines and between hours on one machine; ``normalized_minutes`` is
 the time this run would take on a machine whose raw rate is ``--reference`` (default 3.68 M rays/s:
-a 2-core AMD EPYC virtual machine), using the mean of the two raw rates. Target: the main job <= 15 min.
+a 2-core AMD EPYC virtual machine), using the mean of the two raw rates. Target: the main job <= 12 min.
 
     python benchmarks/main_job.py [--out DIR] [--reference RAYS_PER_S]
 """
@@ -70,7 +70,7 @@ def main() -> None:
                 "raw_embreex_rays_per_s_after": round(after),
                 "reference_rays_per_s": args.reference,
                 "normalized_minutes": round(total / 60 * raw / args.reference, 2),
-                "target_minutes": 15,
+                "target_minutes": 12,
                 "episodes_per_second": summary["episodes_per_second"],
                 "cosine_tau": summary["cosine_tau"],
                 "loadavg_1min": round(os.getloadavg()[0], 2),

@@ -1,7 +1,8 @@
 """The cost of a paper-grade verdict: a fixed fraction of one world's paper-grade evaluation, timed
 against the render bound of the same run; prints one JSON line.
 
-    python benchmarks/verdict.py [--world forest] [--trials 5] [--checkpoint CK] [--full-length]
+    python benchmarks/verdict.py [--world forest] [--trials 5] [--checkpoint CK] [--full-length] \
+        [--eval-args "--eval.queue_slots 32"]
 
 The runs of ``configs/eval-paper.yaml`` (30 s, K = 4, strict criteria, matched gains, 12 levels) at
 ``--trials`` per level instead of 50 (5: 61 runs per controller, about a tenth of the verdict), for PD,
@@ -21,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import subprocess
 import sys
 import tempfile
@@ -72,6 +74,7 @@ def evaluation(args, out: Path, settled: bool) -> tuple[float, dict]:
     ]
     if args.checkpoint:
         command += ["--checkpoint", args.checkpoint]
+    command += shlex.split(args.eval_args)
     start = time.perf_counter()
     subprocess.run(command, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - start, json.loads((out / "summary.json").read_text())
@@ -92,6 +95,7 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=5, help="runs per level (the verdict flies 50)")
     parser.add_argument("--checkpoint", help="a learned law to evaluate beside the known-geometry ones")
     parser.add_argument("--full-length", action="store_true", help="also fly every run its whole 30 s")
+    parser.add_argument("--eval-args", default="", help="more eval options: '--eval.queue_slots 32'")
     args = parser.parse_args()
     world_config = ROOT / "configs" / f"{args.world}.yaml"
     cores = len(os.sched_getaffinity(0))
@@ -99,6 +103,7 @@ def main() -> None:
         "benchmark": "verdict",
         "world": args.world,
         "trials": args.trials,
+        "eval_args": args.eval_args,
         "cores": cores,
         "loadavg_1min_before": round(os.getloadavg()[0], 2),
     }

@@ -21,8 +21,10 @@ class EvalConfig:
     and max(success_trans_m, success_fraction * d_0), theta_0 and d_0 its initial errors: small in
     absolute terms *and* most of the way back, judged on both errors whatever the level's kind."""
 
-    controllers: list[str] = field(default_factory=lambda: ["checkpoint", "pd", "photometric", "none"])
-    """Controllers to compare: checkpoint (every --checkpoint given) and law names (hebbvision.control)."""
+    controllers: list[str] = field(default_factory=lambda: ["checkpoint", "pd", "none"])
+    """Controllers to compare: checkpoint (every --checkpoint given) and law names (hebbvision.control):
+    by default the learned laws against the known-geometry PD law and no control (the paper-grade
+    configs/eval-paper.yaml adds the photometric servo)."""
     duration: float = 30.0
     """Length of every run, s, from rest (the paper's 30 s; runs decided earlier stop: stop_settled)."""
     rot_levels_deg: list[float] = field(default_factory=lambda: [10.0, 20.0, 30.0, 45.0, 60.0])
@@ -44,9 +46,11 @@ class EvalConfig:
     """Success, relative part: or at most this fraction of the run's initial error (80 % of the way back)."""
     settle_window: float = 1.0
     """Final error = the largest error over the last settle_window s (settled, not a lucky crossing)."""
-    subrays: int | None = 4
+    subrays: int | None = 2
     """Sub-rays per ommatidium during evaluation (None: optics.subrays). At 1, silhouette aliasing keeps
-    every law above the 1 deg / 0.1 m criteria; 4 is the paper-grade evaluation's optics."""
+    every law above the 1 deg / 0.1 m criteria; 2 gives the verdicts of 4 (the paper-grade evaluation's
+    optics) as closely as another draw of 4 sub-rays does (reproduce/subray_agreement.py), at half the
+    rays."""
     example_rot_deg: float = 10.0
     """Convergent example: initial rotation error, deg (the same initial pose for every controller)."""
     example_trans_m: float = 0.25
