@@ -51,6 +51,8 @@ class EvalConfig:
     every law above the 1 deg / 0.1 m criteria; 2 gives the verdicts of 4 (the paper-grade evaluation's
     optics) as closely as another draw of 4 sub-rays does (reproduce/subray_agreement.py), at half the
     rays."""
+    subray_pattern: Literal["random", "ring"] | None = None
+    """The sub-rays' pattern during evaluation (None: optics.subray_pattern)."""
     example_rot_deg: float = 10.0
     """Convergent example: initial rotation error, deg (the same initial pose for every controller)."""
     example_trans_m: float = 0.25

@@ -273,12 +273,14 @@ def save_config(cfg: Config, path: str | os.PathLike) -> Path:
     return atomic_write_text(path, config_yaml(cfg))
 
 
-def with_subrays(cfg: Config, subrays: int | None) -> Config:
-    """``cfg`` with ``optics.subrays`` replaced by ``subrays`` (None or the same K: ``cfg`` itself): the
-    config a learning (``bootstrap.subrays``) or evaluation (``eval.subrays``) simulator runs with."""
-    if subrays is None or subrays == cfg.optics.subrays:
+def with_subrays(cfg: Config, subrays: int | None, pattern: str | None = None) -> Config:
+    """``cfg`` with ``optics.subrays`` replaced by ``subrays`` and ``optics.subray_pattern`` by
+    ``pattern`` (None or the same: kept; nothing to replace: ``cfg`` itself): the config a learning
+    (``bootstrap.subrays``) or evaluation (``eval.subrays``, ``eval.subray_pattern``) simulator runs with."""
+    changes = {k: v for k, v in (("subrays", subrays), ("subray_pattern", pattern)) if v is not None}
+    if all(getattr(cfg.optics, k) == v for k, v in changes.items()):
         return cfg
-    return dataclasses.replace(cfg, optics=dataclasses.replace(cfg.optics, subrays=subrays))
+    return dataclasses.replace(cfg, optics=dataclasses.replace(cfg.optics, **changes))
 
 
 def ideal_eye_config(cfg: Config) -> Config:

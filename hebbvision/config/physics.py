@@ -192,6 +192,9 @@ class OpticsConfig:
     """K sub-rays per ommatidium sampling its Gaussian acceptance (1: the axis alone, no blur)."""
     subray_seed: int = 0
     """Seed of the fixed sub-ray quadrature."""
+    subray_pattern: Literal["random", "ring"] = "random"
+    """random: K Gaussian draws per ommatidium (Monte Carlo); ring: K points evenly spaced on the circle
+    of the Gaussian's RMS radius at a random phase, every ommatidium blurred alike."""
     mipmap: bool = True
     """Prefilter textures at each sub-ray's footprint (FWHM/sqrt(K)), as a rasterizer's mipmaps do."""
     filter: Literal["none", "lognormal", "lowpass"] = "lognormal"

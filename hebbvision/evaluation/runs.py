@@ -241,5 +241,6 @@ def evaluation_summary(
             "adaptation": cfg.optics.adaptation,
         },
         "subrays": cfg.eval.subrays or cfg.optics.subrays,
+        "subray_pattern": cfg.eval.subray_pattern or cfg.optics.subray_pattern,
         "config": config_to_dict(cfg),
     }

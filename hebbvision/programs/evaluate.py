@@ -124,7 +124,7 @@ def _evaluate(cfg: Config, run: RunDir, checkpoints, progress: bool, resume: boo
     store = ItemStore(run.path, evaluation_key(cfg), resume)  # fails fast: nothing to resume
     ev, out = cfg.eval, run.path
     world = world_from_config(cfg.world, ev.goal_position)
-    sim_cfg = with_subrays(cfg, ev.subrays)
+    sim_cfg = with_subrays(cfg, ev.subrays, ev.subray_pattern)
     with Simulator(sim_cfg, world=_lit(world, ev), eye=eye, lighting=flight_lighting(ev)) as sim:
         goal = sim.goal()
         check_goal(sim, goal)

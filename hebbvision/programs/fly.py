@@ -74,7 +74,10 @@ def main(argv: list[str] | None = None) -> int:
     world = world_from_config(cfg.world, ev.goal_position)
     flights = {}
     claim = RunDir.claim(options.out, PROG, _outputs(options.out), overwrite=options.overwrite)
-    with claim as run, Simulator(with_subrays(cfg, ev.subrays), world=world, eye=eye) as sim:
+    with (
+        claim as run,
+        Simulator(with_subrays(cfg, ev.subrays, ev.subray_pattern), world=world, eye=eye) as sim,
+    ):
         goal = sim.goal()
         check_goal(sim, goal)
         example = Level("example", ev.example_rot_deg, ev.example_trans_m)

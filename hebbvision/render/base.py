@@ -52,13 +52,14 @@ class RendererBase:
         device="cpu",
         dtype=torch.float32,
         mipmap: bool = True,
+        pattern: str = "random",
         **backend_options,
     ):
         self.world, self.eye = world, eye
         self.device, self.dtype = torch.device(device), dtype
         self.backend = backend
         self.caster = make_raycaster(backend, world.vertices, world.faces, **backend_options)
-        rays, weights = acceptance_subrays(eye, subrays, seed)
+        rays, weights = acceptance_subrays(eye, subrays, seed, pattern)
         self.subray_directions = rays.to(self.device, dtype)  # (n, K, 3) body frame
         self.subray_weights = weights.to(self.device, dtype)  # (n, K)
         self.axes = eye.directions.to(self.device, dtype)  # (n, 3) body frame

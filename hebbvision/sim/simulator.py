@@ -135,6 +135,7 @@ class Simulator:
             self.device,
             self.dtype,
             mipmap=cfg.optics.mipmap,
+            pattern=cfg.optics.subray_pattern,
             **options,
         )
 

@@ -151,3 +151,28 @@ def test_lognormal_is_differentiable_through_steps():
     total.backward()
     # Σ_m out_m = Σ_m taps[m] x = x (unit DC gain), so d/dx = 1 per element.
     assert torch.allclose(x.grad, torch.ones_like(x))
+
+
+@pytest.mark.parametrize("k", [2, 3, 4])
+def test_ring_subrays_are_centred_and_blur_every_ommatidium_alike(small_eye, k):
+    """The ring pattern: k offsets at radius sqrt(2) sigma, evenly spaced (mean zero), second moment
+    sigma^2 I for k >= 3 (2 sigma^2 in all for k = 2); a random draw of few is neither."""
+    rays, weights = acceptance_subrays(small_eye, k=k, seed=2, pattern="ring")
+    assert torch.allclose(weights.sum(dim=1), torch.ones(12, dtype=torch.float64))
+    sigma = (small_eye.acceptance_fwhm * FWHM_TO_SIGMA).double()
+    axes = small_eye.directions.double()
+    angle = torch.arccos(torch.einsum("nc,nkc->nk", axes, rays).clamp(-1, 1))
+    torch.testing.assert_close(angle, (math.sqrt(2) * sigma)[:, None].expand(12, k))
+    centroid = rays.mean(1)
+    assert float(torch.linalg.cross(centroid, axes).norm(dim=-1).max()) < 1e-3 * float(sigma.min())
+    random_centroid = acceptance_subrays(small_eye, k=k, seed=2)[0].mean(1)
+    assert float(torch.linalg.cross(random_centroid, axes).norm(dim=-1).max()) > 0.1 * float(sigma.min())
+    if k >= 3:  # isotropic: the tangent offsets' second moment is sigma^2 I
+        i = 5
+        e1, e2 = torch.linalg.svd(torch.eye(3, dtype=torch.float64) - torch.outer(axes[i], axes[i]))[0][
+            :, :2
+        ].T
+        xy = torch.stack([rays[i] @ e1, rays[i] @ e2], -1) / float(sigma[i])  # sin r ~ r: 1 % here
+        torch.testing.assert_close(xy.T @ xy / k, torch.eye(2, dtype=torch.float64), atol=1e-2, rtol=0)
+    with pytest.raises(ValueError, match="ring"):
+        acceptance_subrays(small_eye, k=2, pattern="grid")
