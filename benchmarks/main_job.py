@@ -55,6 +55,7 @@ def main() -> None:
         )
         after = raw_one_core()
         summary = json.loads((out / "summary.json").read_text())
+        verdict = json.loads((out / "eval" / "summary.json").read_text())["controllers"]
     total, raw = train + evaluate, (before + after) / 2
     print(
         json.dumps(
@@ -73,6 +74,9 @@ def main() -> None:
                 "target_minutes": 12,
                 "episodes_per_second": summary["episodes_per_second"],
                 "cosine_tau": summary["cosine_tau"],
+                "prop9_corr_M": summary["prop9_corr_M"],
+                "prop9_corr_N": summary["prop9_corr_N"],
+                "success": {label: c["overall_success_rate"] for label, c in verdict.items()},
                 "loadavg_1min": round(os.getloadavg()[0], 2),
             }
         )

@@ -46,11 +46,10 @@ class EvalConfig:
     """Success, relative part: or at most this fraction of the run's initial error (80 % of the way back)."""
     settle_window: float = 1.0
     """Final error = the largest error over the last settle_window s (settled, not a lucky crossing)."""
-    subrays: int | None = 2
+    subrays: int | None = 4
     """Sub-rays per ommatidium during evaluation (None: optics.subrays). At 1, silhouette aliasing keeps
-    every law above the 1 deg / 0.1 m criteria; 2 gives the verdicts of 4 (the paper-grade evaluation's
-    optics) as closely as another draw of 4 sub-rays does (reproduce/subray_agreement.py), at half the
-    rays."""
+    every law above the 1 deg / 0.1 m criteria; 4 is the paper-grade evaluation's optics (2 and 3, random
+    or in a ring, change the verdict significantly: reproduce/subray_agreement.py)."""
     subray_pattern: Literal["random", "ring"] | None = None
     """The sub-rays' pattern during evaluation (None: optics.subray_pattern)."""
     example_rot_deg: float = 10.0
