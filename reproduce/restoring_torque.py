@@ -7,10 +7,11 @@ Every controller of the evaluation (``--controllers``, the checkpoints' learned 
 paper-grade evaluation's optics and gains matched at the goal as the eval program matches them. The body
 rests at the goal position, turned by theta about each of ``--axes`` random body-frame axes (seeded), its
 photoreceptors at the steady state of that view (y_dot = 0: the damping terms are silent); the law's
-torque a is split into the restoring part -a . axis (positive: back towards the goal) and the rest.
-Printed: one JSON line per controller, mean and minimum over the axes of the restoring torque at each
-angle, the angle where the mean restoring torque peaks and where it first turns negative; written: a
-figure (``restoring_torque.png``) of the mean against theta with the range over the axes.
+torque a gives the angular acceleration I^-1 a, whose part -(I^-1 a) . axis turns the body back towards
+the goal (rad/s^2; the matched stiffness k_p makes it k_p theta near the goal). Printed: one JSON line
+per controller, mean and minimum over the axes at each angle, their ratio to k_p theta, the angle where
+the mean peaks and where it first turns negative; written: a figure (``restoring_torque.png``) of the
+mean against theta with the range over the axes and the linear k_p theta.
 """
 
 from __future__ import annotations
@@ -37,8 +38,9 @@ from hebbvision.sim.simulator import Simulator
 
 
 def restoring(sim, goal, law, axes: torch.Tensor, angles: list[float]) -> torch.Tensor:
-    """(len(angles), A): -a . axis of ``law``'s torque at the goal position turned by each angle (deg)
-    about each of the (A, 3) unit body axes."""
+    """(len(angles), A): the restoring angular acceleration -(I^-1 a) . axis (rad/s^2) of ``law``'s
+    torque a at the goal position turned by each angle (deg) about each of the (A, 3) unit body axes."""
+    inverse = torch.linalg.inv(sim.cfg.dynamics.inertia_matrix().double())
     out = []
     for theta in angles:
         rotation = goal.rotation @ so3_exp(axes * torch.tensor(theta).deg2rad().to(axes))
@@ -46,7 +48,7 @@ def restoring(sim, goal, law, axes: torch.Tensor, angles: list[float]) -> torch.
         obs = sim.reset(rotation, position, nearness=True)
         with torch.no_grad():
             a, _b = law(obs.y, torch.zeros_like(obs.y), goal.y, obs.mu)
-        out.append(-(a.double() * axes.double()).sum(-1).cpu())
+        out.append(-((a.double().cpu() @ inverse.T) * axes.double().cpu()).sum(-1))
     return torch.stack(out)
 
 
@@ -80,21 +82,26 @@ def main() -> None:
         for label, law in modules.items():
             torque = restoring(sim, goal, law, axes, angles)  # (angles, axes)
             mean, low = torque.mean(1), torque.min(1).values
+            linear = cfg.control.k_p * torch.tensor(angles, dtype=torch.float64).deg2rad()
             negative = [t for t, m in zip(angles, mean.tolist(), strict=True) if m <= 0]
             row = {
                 "controller": label,
                 "angles_deg": angles,
-                "mean_restoring": [round(x, 5) for x in mean.tolist()],
-                "min_restoring": [round(x, 5) for x in low.tolist()],
+                "mean_restoring_rad_s2": [round(x, 4) for x in mean.tolist()],
+                "min_restoring_rad_s2": [round(x, 4) for x in low.tolist()],
+                "mean_over_linear": [round(x, 3) for x in (mean / linear).tolist()],
                 "peak_deg": angles[int(mean.argmax())],
                 "first_non_restoring_deg": negative[0] if negative else None,
             }
             print(json.dumps(row))
             ax.plot(angles, mean, label=label)
             ax.fill_between(angles, low, torque.max(1).values, alpha=0.15)
+    top = max(line.get_ydata().max() for line in ax.get_lines())
+    ax.plot(angles, cfg.control.k_p * torch.tensor(angles).deg2rad(), "k--", lw=0.8, label="k_p theta")
+    ax.set_ylim(top=1.4 * top)  # the linear law leaves the frame: the laws' own range is the point
     ax.axhline(0, color="k", lw=0.5)
     ax.set_xlabel("rotation from the goal (deg)")
-    ax.set_ylabel("restoring torque command (-a . axis)")
+    ax.set_ylabel("restoring angular acceleration (rad/s²)")
     ax.set_title(f"{args.world}: static restoring torque, gains matched at the goal")
     ax.legend()
     fig.tight_layout()
