@@ -6,17 +6,19 @@ from __future__ import annotations
 
 import torch
 
-from ..body.geometry import DEG, rotation_distance
 from ..sim.episodes import controlled_by, fly_queue
 
 __all__ = ["queued_loop"]
 
 
-def queued_loop(sim, controller, start, steps, rec, slots, nearness, on_step, box, observe, settle, exempt):
+def queued_loop(
+    sim, controller, start, steps, rec, slots, nearness, on_step, box, observe, settle, exempt, hold
+):
     """``closed_loop``'s runs through ``slots`` bodies (``episodes.fly_queue``): the errors are kept per
     run at the run's own steps, the settled stop's hold is counted per body from each run's first step on.
 
-    ``rec``: closed_loop's recorder (its goal, ``errors``, ``record``). -> the fields of the runs'
+    ``rec``: closed_loop's recorder (its goal, ``errors``, ``record``); ``hold``: the settled stop's hold
+    counter (``rollout._Hold``, None without ``settle``). -> the fields of the runs'
     ``Trajectory`` after ``t``: rotation and translation errors (T, N), angular and linear velocities
     (T, N, 3) or None, and (N,) diverged, left the box (None without a box), settled at (None without
     ``settle``)."""
@@ -24,13 +26,11 @@ def queued_loop(sim, controller, start, steps, rec, slots, nearness, on_step, bo
     rot_rows = torch.zeros(rows_t, n_runs, dtype=sim.dtype)
     trans_rows = torch.zeros_like(rot_rows)
     vel = [torch.zeros(rows_t, n_runs, 3, dtype=sim.dtype) for _ in range(2)] if rec.record else None
-    r_goal = rec.goal.rotation.expand(n_runs, 3, 3).cpu()
-    rot0 = rotation_distance(r_goal, start.rotation.to(r_goal)) / DEG
-    trans0 = (start.position.to(r_goal) - rec.goal.position.cpu()).norm(dim=-1)
     tube = None
     if settle is not None:
+        goal = rec.goal.rotation
+        rot0, trans0 = (x.cpu() for x in rec.errors_at(start.rotation.to(goal), start.position.to(goal)))
         tube = [settle.tube * x for x in settle.criteria.thresholds_from(rot0, trans0)]
-        hold, count = settle.hold_steps(sim.dt), None
     settled_at = torch.full((n_runs,), -1, dtype=torch.long)
     exempt = torch.zeros(n_runs, dtype=torch.bool) if exempt is None else exempt.cpu()
     bar = [0]  # steps reported to on_step: one a flown step, at most steps in all
@@ -49,7 +49,6 @@ def queued_loop(sim, controller, start, steps, rec, slots, nearness, on_step, bo
             observe(int(t[0]), obs)
 
     def halt(runs, t, obs):
-        nonlocal count
         out = torch.zeros_like(t, dtype=torch.bool)
         if box is not None:
             out |= ~((obs.state.p >= box[0]) & (obs.state.p <= box[1])).all(-1)
@@ -57,13 +56,9 @@ def queued_loop(sim, controller, start, steps, rec, slots, nearness, on_step, bo
             rot, trans = rec.errors(obs.state)
             r = runs.clamp(min=0).cpu()
             inside = (rot.cpu() <= tube[0][r]) & (trans.cpu() <= tube[1][r]) & ~exempt[r]
-            count = (
-                inside.long()
-                if count is None
-                else torch.where(t.cpu() == 1, inside.long(), (count + 1) * inside)
-            )
-            decided = count >= hold
-            settled_at[r[decided]] = t.cpu()[decided]
+            own = t.cpu()
+            decided = hold.update(own, inside, restart=own == 1)  # a body's run begins at its step 1
+            settled_at[r[decided]] = own[decided]
             out |= decided.to(out.device)
         return out
 

@@ -137,8 +137,12 @@ class _Recorder:
 
     def errors(self, state) -> tuple[torch.Tensor, torch.Tensor]:
         """(B,) rotation error (deg) and translation error (m) of ``state`` to the goal."""
-        r_goal = self.goal.rotation.expand(state.batch_size, 3, 3)
-        return rotation_distance(r_goal, state.rotation) / DEG, (state.p - self.goal.position).norm(dim=-1)
+        return self.errors_at(state.rotation, state.p)
+
+    def errors_at(self, rotation: torch.Tensor, position: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B,) rotation error (deg) and translation error (m) of (B, 3, 3), (B, 3) world poses."""
+        r_goal = self.goal.rotation.expand(len(rotation), 3, 3)
+        return rotation_distance(r_goal, rotation) / DEG, (position - self.goal.position).norm(dim=-1)
 
     def add(self, state) -> None:
         rot, trans = self.errors(state)
@@ -170,14 +174,18 @@ class _Recorder:
 
 class _Hold:
     """Counts, per run, the consecutive steps inside a tube; a run is decided at the step its count
-    reaches ``steps`` (once). Serves the stop taken during a flight and its full-length reference."""
+    reaches ``steps`` (once). Serves the stop taken during a flight, its full-length reference and a
+    queue of starts (``queued``), whose bodies start new runs."""
 
     def __init__(self, steps: int):
         self.steps, self.count, self.at = steps, None, None
 
-    def update(self, t: int, inside: torch.Tensor) -> torch.Tensor:
-        """(B,) bool inside the tube at step t -> (B,) bool: decided at this step; ``at`` holds each
-        run's step of decision (-1: not yet)."""
+    def update(self, t, inside: torch.Tensor, restart: torch.Tensor | None = None) -> torch.Tensor:
+        """(B,) bool inside the tube at step t (an int, or (B,) each body's own step) -> (B,) bool:
+        decided at this step; ``at`` holds each run's step of decision (-1: not yet). ``restart`` (B,)
+        bool: bodies whose run begins with this step (counted afresh, undecided)."""
+        if restart is not None and self.count is not None:
+            self.count, self.at = self.count.masked_fill(restart, 0), self.at.masked_fill(restart, -1)
         self.count = inside.long() if self.count is None else (self.count + 1) * inside
         if self.at is None:
             self.at = torch.full_like(self.count, -1)
@@ -271,6 +279,7 @@ def closed_loop(
             observe,
             settle,
             exempt,
+            None if settle is None else _Hold(settle.hold_steps(sim.dt)),
         )
         return Trajectory(sim.dt * torch.arange(steps + 1, dtype=torch.float64), *rows)
 
