@@ -56,6 +56,7 @@ def queued_loop(
             rot, trans = rec.errors(obs.state)
             r = runs.clamp(min=0).cpu()
             inside = (rot.cpu() <= tube[0][r]) & (trans.cpu() <= tube[1][r]) & ~exempt[r]
+            inside &= runs.cpu() >= 0  # an idle body (-1) flies no run: it must not decide run 0's
             own = t.cpu()
             decided = hold.update(own, inside, restart=own == 1)  # a body's run begins at its step 1
             settled_at[r[decided]] = own[decided]
