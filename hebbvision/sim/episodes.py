@@ -267,7 +267,7 @@ def fly_queue(
     (refilled bodies at t = 0). ``halt(runs, t, obs) -> (B,) bool``: bodies to stop, as in ``fly``.
     Refused (ValueError) under a lighting ramp or light adaptation: their clock is the batch's, not a
     run's."""
-    if getattr(sim.lighting, "ramp", 0.0) != 0.0 or sim.cfg.optics.adaptation != "none":
+    if sim.lighting.ramp != 0.0 or sim.cfg.optics.adaptation != "none":
         raise ValueError(
             "fly_queue: a lighting ramp or light adaptation runs on the batch's clock, so a run started "
             "later would see other light: fly the runs as one batch (fly), e.g. eval.queue_slots null"
@@ -275,20 +275,18 @@ def fly_queue(
     n_runs = start.position.shape[0]
     size = min(slots, n_runs)
 
-    def pick(idx: torch.Tensor) -> dict:
-        moving = {k: getattr(start, k) for k in ("omega", "v") if getattr(start, k) is not None}
-        return {
-            "rotation": start.rotation[idx],
-            "position": start.position[idx],
-            **{k: x[idx] for k, x in moving.items()},
-        }
+    def pick(idx: torch.Tensor) -> Start:
+        """The starts of runs ``idx``."""
+        return Start(
+            *(None if x is None else x[idx] for x in (start.rotation, start.position, start.omega, start.v))
+        )
 
     diverged_run = torch.zeros(n_runs, dtype=torch.bool)
     halted_run = torch.zeros_like(diverged_run)
     ended = torch.full((n_runs,), steps, dtype=torch.long)
     with torch.no_grad():
         first = pick(torch.arange(size))
-        obs = sim.reset(first.pop("rotation"), first.pop("position"), nearness=nearness, **first)
+        obs = sim.reset(first.rotation, first.position, omega=first.omega, v=first.v, nearness=nearness)
         device = obs.y.device
         runs = torch.arange(size, device=device)
         t = torch.zeros(size, dtype=torch.long, device=device)
@@ -324,7 +322,7 @@ def fly_queue(
                 mask = torch.zeros_like(idle).index_fill(0, refill, True)
                 nxt = pick(new)
                 seen = sim.reset_bodies(
-                    mask, nxt.pop("rotation"), nxt.pop("position"), nearness=nearness, **nxt
+                    mask, nxt.rotation, nxt.position, omega=nxt.omega, v=nxt.v, nearness=nearness
                 )
                 mu = obs.mu if obs.mu is None else obs.mu.index_copy(0, refill, seen.mu.to(obs.mu.dtype))
                 obs = Observation(
