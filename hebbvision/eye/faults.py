@@ -21,6 +21,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from ..body.geometry import so3_exp
 from ..config import EyeConfig, FaultConfig
 from .registry import Eye, SensorFaults, make_eye, map_from_config
 from .sphere import exp_map, sinc_pi, tangent_part
@@ -66,12 +67,9 @@ def miswiring(n: int, fraction: float, generator: torch.Generator) -> torch.Tens
 
 def mount_rotation(kind: str, degrees: float) -> torch.Tensor:
     """(3, 3) float64: the rotation of the eye in the body, ``degrees`` about the body axis of ``kind``."""
-    i, j = [k for k in range(3) if k != MOUNT_AXES[kind]]  # the plane it turns: (y, z), (z, x), (x, y)
-    i, j = (j, i) if MOUNT_AXES[kind] == 1 else (i, j)
-    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
-    rotation = torch.eye(3, dtype=torch.float64)
-    rotation[i, i], rotation[i, j], rotation[j, i], rotation[j, j] = c, -s, s, c
-    return rotation
+    axis = torch.zeros(3, dtype=torch.float64)
+    axis[MOUNT_AXES[kind]] = np.radians(degrees)
+    return so3_exp(axis)
 
 
 def mirror_field(d: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
